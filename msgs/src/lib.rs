@@ -7,6 +7,7 @@
 //! full `ros2msg` definition (the text rosbag2 stores as an MCAP schema).
 //!
 //! This crate is the protocol layer: it depends on neither tch nor any transport.
+//! [`feature`] encodes and decodes the payload of `v2xpnp_msgs/BevFeature`.
 //!
 //! ```
 //! use v2xpnp_msgs::{cdr, geometry_msgs::Point, RosMessage};
@@ -23,6 +24,7 @@
 
 pub mod cdr;
 mod ext;
+pub mod feature;
 pub mod pointcloud;
 
 pub use cdr::CdrError;

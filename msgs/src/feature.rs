@@ -1,0 +1,876 @@
+//! The payload of `v2xpnp_msgs/BevFeature`: a row-major `f32` feature map
+//! `[frames, channels, height, width]` quantized and compressed for the link, and
+//! decoded back with every declared size checked.
+//!
+//! - **dtype** ([`Dtype`]): `F16` (the default: IEEE half, round to nearest even),
+//!   `F32`, or `I8` with one symmetric scale per message (`value = scale * int8`,
+//!   `scale = max |value| / 127`, `1.0` for an all-zero map; `BevFeature.scale`).
+//!   Elements are little-endian.
+//! - **codec** ([`Codec`]): `LZ4` (the default) is one LZ4 *block* (lz4_flex
+//!   `block` format, not the LZ4 frame format) preceded by the uncompressed size as a
+//!   little-endian `u32` (lz4_flex `compress_prepend_size`, the layout of
+//!   `lz4.block.compress(store_size=True)` in Python); `NONE` is the raw elements.
+//! - `raw_size` is the size after decompression:
+//!   `frames * channels * height * width * element size`.
+//!
+//! [`encode`] fills the payload fields of a message whose identity, pose and grid the
+//! caller set; [`decode`] runs [`validate`] (everything but the payload bytes) and
+//! then decompresses and converts, refusing a payload that does not decompress to
+//! exactly `raw_size` bytes or that holds a non-finite value. Every failure is a
+//! [`FeatureError`] naming the field and the values.
+//!
+//! ```
+//! use v2xpnp_msgs::builtin_interfaces::Time;
+//! use v2xpnp_msgs::feature::{decode, encode, Codec, Dtype, Shape};
+//! use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
+//!
+//! let mut msg = BevFeature {
+//!     x_min_m: -4.0, x_max_m: 4.0, y_min_m: -2.0, y_max_m: 2.0, resolution_m: 1.0,
+//!     channels_full: 4, history_frames: 1,
+//!     frame_stamps: vec![Time::from_nanos(5)],
+//!     ..Default::default()
+//! };
+//! let shape = Shape { frames: 1, channels: 2, height: 4, width: 8 };
+//! let values: Vec<f32> = (0..shape.len()).map(|i| i as f32 * 0.25).collect();
+//! encode(&mut msg, shape, &values, Dtype::F16, Codec::Lz4)?;
+//! assert_eq!(msg.raw_size, 2 * 64);
+//! let back = decode(&msg)?;
+//! assert_eq!(back.shape, shape);
+//! assert_eq!(back.values, values); // quarters are exact in f16
+//! # Ok::<(), v2xpnp_msgs::feature::FeatureError>(())
+//! ```
+
+use crate::v2xpnp_msgs::BevFeature;
+
+/// The largest `raw_size` accepted (256 MiB): a corrupt header cannot make a
+/// receiver allocate more.
+pub const MAX_RAW_SIZE: u64 = 256 << 20;
+
+/// Element type of the payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Dtype {
+    /// IEEE single precision.
+    F32,
+    /// IEEE half precision (the default).
+    #[default]
+    F16,
+    /// Signed bytes times `scale`.
+    I8,
+}
+
+impl Dtype {
+    /// The `BevFeature.DTYPE_*` code.
+    pub fn code(self) -> u8 {
+        match self {
+            Dtype::F32 => BevFeature::DTYPE_F32,
+            Dtype::F16 => BevFeature::DTYPE_F16,
+            Dtype::I8 => BevFeature::DTYPE_I8,
+        }
+    }
+    /// The dtype of a `BevFeature.DTYPE_*` code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            BevFeature::DTYPE_F32 => Some(Dtype::F32),
+            BevFeature::DTYPE_F16 => Some(Dtype::F16),
+            BevFeature::DTYPE_I8 => Some(Dtype::I8),
+            _ => None,
+        }
+    }
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            Dtype::F32 => 4,
+            Dtype::F16 => 2,
+            Dtype::I8 => 1,
+        }
+    }
+}
+
+/// Compression of the payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Codec {
+    /// The elements as they are.
+    None,
+    /// One LZ4 block after its uncompressed size (`u32`, little-endian); the default.
+    #[default]
+    Lz4,
+}
+
+impl Codec {
+    /// The `BevFeature.CODEC_*` code.
+    pub fn code(self) -> u8 {
+        match self {
+            Codec::None => BevFeature::CODEC_NONE,
+            Codec::Lz4 => BevFeature::CODEC_LZ4,
+        }
+    }
+    /// The codec of a `BevFeature.CODEC_*` code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            BevFeature::CODEC_NONE => Some(Codec::None),
+            BevFeature::CODEC_LZ4 => Some(Codec::Lz4),
+            _ => None,
+        }
+    }
+}
+
+/// `[frames, channels, height, width]` of a feature map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Shape {
+    /// Maps (1 for one-step communication).
+    pub frames: u32,
+    /// Channels per map (after compression).
+    pub channels: u32,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+}
+
+impl Shape {
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        self.frames as usize * self.channels as usize * self.height as usize * self.width as usize
+    }
+    /// Whether it holds no value.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn len_u64(&self) -> u64 {
+        u64::from(self.frames)
+            * u64::from(self.channels)
+            * u64::from(self.height)
+            * u64::from(self.width)
+    }
+    /// The shape a message declares.
+    pub fn of(msg: &BevFeature) -> Self {
+        Self {
+            frames: msg.frames,
+            channels: msg.channels,
+            height: msg.height,
+            width: msg.width,
+        }
+    }
+}
+
+/// A decoded feature map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureMap {
+    /// Its shape.
+    pub shape: Shape,
+    /// Row-major `[frames, channels, height, width]` values, all finite.
+    pub values: Vec<f32>,
+}
+
+/// Why a feature cannot be encoded or decoded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FeatureError {
+    /// `dtype` is none of the `DTYPE_*` codes.
+    #[error("unknown dtype {0} (expected 0 F32, 1 F16 or 2 I8)")]
+    UnknownDtype(u8),
+    /// `codec` is none of the `CODEC_*` codes.
+    #[error("unknown codec {0} (expected 0 NONE or 1 LZ4)")]
+    UnknownCodec(u8),
+    /// A size field is zero.
+    #[error("`{field}` is 0: a feature map needs at least one {field}")]
+    ZeroSize {
+        /// The field.
+        field: &'static str,
+    },
+    /// The declared sizes do not multiply to `raw_size`.
+    #[error(
+        "raw_size {raw_size} does not match frames {frames} x channels {channels} x height \
+         {height} x width {width} x {elem} bytes = {expected}"
+    )]
+    RawSizeMismatch {
+        /// Declared `raw_size`.
+        raw_size: u32,
+        /// What the shape and dtype give.
+        expected: u64,
+        /// `frames`.
+        frames: u32,
+        /// `channels`.
+        channels: u32,
+        /// `height`.
+        height: u32,
+        /// `width`.
+        width: u32,
+        /// Element size.
+        elem: usize,
+    },
+    /// The map is larger than [`MAX_RAW_SIZE`] (or than a `u32` can declare).
+    #[error("a feature of {bytes} bytes exceeds the limit of {limit} bytes")]
+    TooLarge {
+        /// Its size.
+        bytes: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// `frame_stamps` has not one stamp per frame.
+    #[error("frame_stamps has {stamps} entries for {frames} frames")]
+    FrameStamps {
+        /// Entries.
+        stamps: usize,
+        /// `frames`.
+        frames: u32,
+    },
+    /// More frames than fused history.
+    #[error("frames {frames} exceeds history_frames {history_frames}")]
+    Frames {
+        /// `frames`.
+        frames: u32,
+        /// `history_frames`.
+        history_frames: u32,
+    },
+    /// The grid geometry is not finite and positive, or disagrees with the size.
+    #[error("invalid grid: {0}")]
+    Grid(String),
+    /// The pose is not finite or its quaternion is not a unit one.
+    #[error("invalid pose: {0}")]
+    Pose(String),
+    /// `scale` is not finite and positive (I8).
+    #[error("scale {0} of an I8 payload is not finite and positive")]
+    Scale(f32),
+    /// The uncompressed payload has the wrong length.
+    #[error("payload of {len} bytes, expected raw_size {raw_size} (codec NONE)")]
+    PayloadLength {
+        /// Bytes present.
+        len: usize,
+        /// `raw_size`.
+        raw_size: u32,
+    },
+    /// An LZ4 payload too short for its size prefix.
+    #[error("LZ4 payload of {len} bytes is shorter than its 4-byte size prefix")]
+    Truncated {
+        /// Bytes present.
+        len: usize,
+    },
+    /// The LZ4 size prefix disagrees with `raw_size`.
+    #[error("LZ4 size prefix {prefix} does not match raw_size {raw_size}")]
+    PrefixMismatch {
+        /// The prefix.
+        prefix: u32,
+        /// `raw_size`.
+        raw_size: u32,
+    },
+    /// The LZ4 block is corrupt or truncated.
+    #[error("LZ4 block does not decompress: {0}")]
+    Decompress(String),
+    /// The LZ4 block decompressed to fewer bytes than declared.
+    #[error("LZ4 block decompressed to {got} bytes, raw_size is {raw_size}")]
+    DecompressedLength {
+        /// Bytes produced.
+        got: usize,
+        /// `raw_size`.
+        raw_size: u32,
+    },
+    /// A value is NaN or infinite.
+    #[error("value {index} is {value} (every value must be finite)")]
+    NonFinite {
+        /// Row-major index.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+    /// `values` does not fit the shape (encoding).
+    #[error("{values} values for a shape of {expected}")]
+    ValueCount {
+        /// Values given.
+        values: usize,
+        /// What the shape holds.
+        expected: usize,
+    },
+    /// A value does not fit in f16 (encoding).
+    #[error("value {index} = {value} overflows f16 (|x| > 65504)")]
+    F16Overflow {
+        /// Row-major index.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+}
+
+/// Checks everything of a message but its payload bytes: dtype and codec known,
+/// sizes non-zero and multiplying to `raw_size`, one stamp per frame, a finite
+/// grid consistent with `height` x `width`, a finite pose with a unit quaternion, and
+/// a finite positive scale for `I8`.
+///
+/// # Errors
+///
+/// The first problem found, as a [`FeatureError`].
+pub fn validate(msg: &BevFeature) -> Result<(Dtype, Codec), FeatureError> {
+    let dtype = Dtype::from_code(msg.dtype).ok_or(FeatureError::UnknownDtype(msg.dtype))?;
+    let codec = Codec::from_code(msg.codec).ok_or(FeatureError::UnknownCodec(msg.codec))?;
+    let shape = Shape::of(msg);
+    for (field, v) in [
+        ("frames", shape.frames),
+        ("channels", shape.channels),
+        ("height", shape.height),
+        ("width", shape.width),
+    ] {
+        if v == 0 {
+            return Err(FeatureError::ZeroSize { field });
+        }
+    }
+    let expected = shape.len_u64() * dtype.size() as u64;
+    if expected > MAX_RAW_SIZE {
+        return Err(FeatureError::TooLarge {
+            bytes: expected,
+            limit: MAX_RAW_SIZE,
+        });
+    }
+    if u64::from(msg.raw_size) != expected {
+        return Err(FeatureError::RawSizeMismatch {
+            raw_size: msg.raw_size,
+            expected,
+            frames: shape.frames,
+            channels: shape.channels,
+            height: shape.height,
+            width: shape.width,
+            elem: dtype.size(),
+        });
+    }
+    if msg.frame_stamps.len() != shape.frames as usize {
+        return Err(FeatureError::FrameStamps {
+            stamps: msg.frame_stamps.len(),
+            frames: shape.frames,
+        });
+    }
+    if shape.frames > msg.history_frames.max(1) {
+        return Err(FeatureError::Frames {
+            frames: shape.frames,
+            history_frames: msg.history_frames,
+        });
+    }
+    validate_grid(msg)?;
+    validate_pose(msg)?;
+    if dtype == Dtype::I8 && !(msg.scale.is_finite() && msg.scale > 0.0) {
+        return Err(FeatureError::Scale(msg.scale));
+    }
+    Ok((dtype, codec))
+}
+
+fn validate_grid(msg: &BevFeature) -> Result<(), FeatureError> {
+    let g = [
+        ("x_min_m", msg.x_min_m),
+        ("x_max_m", msg.x_max_m),
+        ("y_min_m", msg.y_min_m),
+        ("y_max_m", msg.y_max_m),
+        ("resolution_m", msg.resolution_m),
+    ];
+    if let Some((name, v)) = g.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(FeatureError::Grid(format!("{name} is {v}")));
+    }
+    if msg.resolution_m <= 0.0 {
+        return Err(FeatureError::Grid(format!(
+            "resolution_m {} is not positive",
+            msg.resolution_m
+        )));
+    }
+    for (axis, lo, hi, cells, name) in [
+        ("x", msg.x_min_m, msg.x_max_m, msg.width, "width"),
+        ("y", msg.y_min_m, msg.y_max_m, msg.height, "height"),
+    ] {
+        if hi <= lo {
+            return Err(FeatureError::Grid(format!(
+                "{axis} range [{lo}, {hi}] is empty"
+            )));
+        }
+        let n = f64::from(hi - lo) / f64::from(msg.resolution_m);
+        if (n - f64::from(cells)).abs() > 0.5 {
+            return Err(FeatureError::Grid(format!(
+                "{axis} range [{lo}, {hi}] at {} m is {n:.2} cells, {name} is {cells}",
+                msg.resolution_m
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn validate_pose(msg: &BevFeature) -> Result<(), FeatureError> {
+    let p = &msg.pose.position;
+    let q = &msg.pose.orientation;
+    let all = [p.x, p.y, p.z, q.x, q.y, q.z, q.w];
+    if all.iter().any(|v| !v.is_finite()) {
+        return Err(FeatureError::Pose(format!(
+            "non-finite position ({}, {}, {}) or orientation ({}, {}, {}, {})",
+            p.x, p.y, p.z, q.x, q.y, q.z, q.w
+        )));
+    }
+    let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+    if (norm - 1.0).abs() > 1e-3 {
+        return Err(FeatureError::Pose(format!(
+            "orientation quaternion has norm {norm}, not 1"
+        )));
+    }
+    Ok(())
+}
+
+/// Quantizes and compresses `values` (row-major `shape`) into `msg`'s payload fields:
+/// `frames`, `channels`, `height`, `width`, `dtype`, `scale`, `codec`, `raw_size` and
+/// `payload`. Identity, stamps, pose and grid are the caller's.
+///
+/// # Errors
+///
+/// [`FeatureError::ValueCount`] when `values` does not fill `shape`,
+/// [`FeatureError::NonFinite`] for a NaN or infinite value,
+/// [`FeatureError::F16Overflow`] for a value beyond f16, [`FeatureError::ZeroSize`]
+/// and [`FeatureError::TooLarge`] for unusable shapes.
+pub fn encode(
+    msg: &mut BevFeature,
+    shape: Shape,
+    values: &[f32],
+    dtype: Dtype,
+    codec: Codec,
+) -> Result<(), FeatureError> {
+    if values.len() != shape.len() {
+        return Err(FeatureError::ValueCount {
+            values: values.len(),
+            expected: shape.len(),
+        });
+    }
+    for (field, v) in [
+        ("frames", shape.frames),
+        ("channels", shape.channels),
+        ("height", shape.height),
+        ("width", shape.width),
+    ] {
+        if v == 0 {
+            return Err(FeatureError::ZeroSize { field });
+        }
+    }
+    let bytes = shape.len_u64() * dtype.size() as u64;
+    if bytes > MAX_RAW_SIZE {
+        return Err(FeatureError::TooLarge {
+            bytes,
+            limit: MAX_RAW_SIZE,
+        });
+    }
+    if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(FeatureError::NonFinite { index, value });
+    }
+    let mut scale = 1.0f32;
+    let raw: Vec<u8> = match dtype {
+        Dtype::F32 => values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        Dtype::F16 => {
+            let mut out = Vec::with_capacity(values.len() * 2);
+            for (index, &value) in values.iter().enumerate() {
+                let h = f32_to_f16(value);
+                if h & 0x7c00 == 0x7c00 {
+                    return Err(FeatureError::F16Overflow { index, value });
+                }
+                out.extend_from_slice(&h.to_le_bytes());
+            }
+            out
+        }
+        Dtype::I8 => {
+            let max = values.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            if max > 0.0 {
+                scale = max / 127.0;
+            }
+            if !(scale.is_finite() && scale > 0.0) {
+                // max / 127 underflowed (subnormal inputs): keep zeros.
+                scale = 1.0;
+            }
+            values
+                .iter()
+                .map(|v| (v / scale).round().clamp(-127.0, 127.0) as i8 as u8)
+                .collect()
+        }
+    };
+    msg.frames = shape.frames;
+    msg.channels = shape.channels;
+    msg.height = shape.height;
+    msg.width = shape.width;
+    msg.dtype = dtype.code();
+    msg.scale = scale;
+    msg.codec = codec.code();
+    msg.raw_size = raw.len() as u32;
+    msg.payload = match codec {
+        Codec::None => raw,
+        Codec::Lz4 => lz4_flex::block::compress_prepend_size(&raw),
+    };
+    Ok(())
+}
+
+/// Validates `msg` ([`validate`]), decompresses its payload to exactly `raw_size`
+/// bytes and converts it to `f32`, refusing non-finite values.
+///
+/// # Errors
+///
+/// Any [`FeatureError`]: the header problems of [`validate`], a payload that is
+/// truncated, corrupt or of the wrong length, or a non-finite value.
+pub fn decode(msg: &BevFeature) -> Result<FeatureMap, FeatureError> {
+    let (dtype, codec) = validate(msg)?;
+    let raw_size = msg.raw_size as usize;
+    let decompressed;
+    let raw: &[u8] = match codec {
+        Codec::None => {
+            if msg.payload.len() != raw_size {
+                return Err(FeatureError::PayloadLength {
+                    len: msg.payload.len(),
+                    raw_size: msg.raw_size,
+                });
+            }
+            &msg.payload
+        }
+        Codec::Lz4 => {
+            let Some((prefix, block)) = msg.payload.split_first_chunk::<4>() else {
+                return Err(FeatureError::Truncated {
+                    len: msg.payload.len(),
+                });
+            };
+            let prefix = u32::from_le_bytes(*prefix);
+            if prefix != msg.raw_size {
+                return Err(FeatureError::PrefixMismatch {
+                    prefix,
+                    raw_size: msg.raw_size,
+                });
+            }
+            let mut out = vec![0u8; raw_size];
+            let got = lz4_flex::block::decompress_into(block, &mut out)
+                .map_err(|e| FeatureError::Decompress(e.to_string()))?;
+            if got != raw_size {
+                return Err(FeatureError::DecompressedLength {
+                    got,
+                    raw_size: msg.raw_size,
+                });
+            }
+            decompressed = out;
+            &decompressed
+        }
+    };
+    let values: Vec<f32> = match dtype {
+        Dtype::F32 => raw
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
+        Dtype::F16 => raw
+            .chunks_exact(2)
+            .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
+            .collect(),
+        Dtype::I8 => raw
+            .iter()
+            .map(|&b| f32::from(b as i8) * msg.scale)
+            .collect(),
+    };
+    if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(FeatureError::NonFinite { index, value });
+    }
+    Ok(FeatureMap {
+        shape: Shape::of(msg),
+        values,
+    })
+}
+
+/// The largest error [`encode`] then [`decode`] can make on `value` with `dtype`
+/// (`scale` for I8): 0 for F32, half a unit in the last place of f16 (relative
+/// 2^-11, or 2^-25 absolute near zero), half a step (`scale / 2`) for I8.
+pub fn quantization_bound(dtype: Dtype, value: f32, scale: f32) -> f32 {
+    match dtype {
+        Dtype::F32 => 0.0,
+        Dtype::F16 => (value.abs() * (1.0 / 2048.0)).max(1.0 / (1u32 << 25) as f32),
+        Dtype::I8 => scale * 0.5,
+    }
+}
+
+/// f32 to IEEE half bits, round to nearest even; overflow gives infinity.
+pub fn f32_to_f16(value: f32) -> u16 {
+    let x = value.to_bits();
+    let sign = ((x >> 16) & 0x8000) as u16;
+    let exp = ((x >> 23) & 0xff) as i32;
+    let mant = x & 0x007f_ffff;
+    if exp == 0xff {
+        // Inf or NaN (keep a quiet NaN).
+        return sign | 0x7c00 | if mant != 0 { 0x0200 } else { 0 };
+    }
+    let e = exp - 127 + 15;
+    if e >= 0x1f {
+        return sign | 0x7c00;
+    }
+    if e <= 0 {
+        // Subnormal half (or zero).
+        if e < -10 {
+            return sign;
+        }
+        let m = mant | 0x0080_0000;
+        let shift = (14 - e) as u32;
+        let half = m >> shift;
+        let rem = m & ((1 << shift) - 1);
+        let halfway = 1 << (shift - 1);
+        let round = rem > halfway || (rem == halfway && (half & 1) == 1);
+        return sign | (half as u16 + u16::from(round));
+    }
+    let half = ((e as u32) << 10) | (mant >> 13);
+    let rem = mant & 0x1fff;
+    let round = rem > 0x1000 || (rem == 0x1000 && (half & 1) == 1);
+    // A carry out of the mantissa correctly bumps the exponent (up to infinity).
+    sign | (half + u32::from(round)) as u16
+}
+
+/// IEEE half bits to f32 (exact).
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = u32::from(h & 0x8000) << 16;
+    let exp = u32::from((h >> 10) & 0x1f);
+    let mant = u32::from(h & 0x03ff);
+    let bits = match (exp, mant) {
+        (0, 0) => sign,
+        (0, m) => {
+            // Subnormal: normalize.
+            let shift = m.leading_zeros() - 21;
+            let m = (m << shift) & 0x03ff;
+            let e = 127 - 15 + 1 - shift;
+            sign | (e << 23) | (m << 13)
+        }
+        (0x1f, 0) => sign | 0x7f80_0000,
+        (0x1f, m) => sign | 0x7fc0_0000 | (m << 13),
+        (e, m) => sign | ((e + 127 - 15) << 23) | (m << 13),
+    };
+    f32::from_bits(bits)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::builtin_interfaces::Time;
+
+    fn shape() -> Shape {
+        Shape {
+            frames: 1,
+            channels: 3,
+            height: 5,
+            width: 8,
+        }
+    }
+
+    fn header() -> BevFeature {
+        BevFeature {
+            agent_id: "cav1".into(),
+            x_min_m: -8.0,
+            x_max_m: 8.0,
+            y_min_m: -5.0,
+            y_max_m: 5.0,
+            resolution_m: 2.0,
+            channels_full: 24,
+            history_frames: 5,
+            frame_stamps: vec![Time::from_nanos(1_000)],
+            ..Default::default()
+        }
+    }
+
+    fn values(n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i as f32 * 0.37).sin() * 3.0) + if i % 7 == 0 { 0.0 } else { 0.01 })
+            .collect()
+    }
+
+    fn encoded(dtype: Dtype, codec: Codec) -> (BevFeature, Vec<f32>) {
+        let mut msg = header();
+        let v = values(shape().len());
+        encode(&mut msg, shape(), &v, dtype, codec).unwrap();
+        (msg, v)
+    }
+
+    #[test]
+    fn round_trips_within_the_quantization_bound() {
+        for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
+            for codec in [Codec::None, Codec::Lz4] {
+                let (msg, v) = encoded(dtype, codec);
+                assert_eq!(msg.raw_size as usize, v.len() * dtype.size());
+                let back = decode(&msg).unwrap();
+                assert_eq!(back.shape, shape());
+                for (a, b) in v.iter().zip(&back.values) {
+                    let bound = quantization_bound(dtype, *a, msg.scale);
+                    assert!(
+                        (a - b).abs() <= bound * 1.0001,
+                        "{dtype:?}/{codec:?}: {a} -> {b}, bound {bound}"
+                    );
+                }
+                if dtype == Dtype::F32 {
+                    assert_eq!(back.values, v);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn i8_scale_covers_the_largest_value_and_zeros_survive() {
+        let (msg, v) = encoded(Dtype::I8, Codec::Lz4);
+        let max = v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        assert!((msg.scale - max / 127.0).abs() < 1e-7);
+        let mut zero = header();
+        encode(
+            &mut zero,
+            shape(),
+            &vec![0.0; shape().len()],
+            Dtype::I8,
+            Codec::None,
+        )
+        .unwrap();
+        assert_eq!(zero.scale, 1.0);
+        assert!(decode(&zero).unwrap().values.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn f16_conversion_matches_known_values() {
+        for (f, h) in [
+            (0.0f32, 0x0000u16),
+            (-0.0, 0x8000),
+            (1.0, 0x3c00),
+            (-2.0, 0xc000),
+            (65504.0, 0x7bff),
+            (0.5, 0x3800),
+            (6.103_515_6e-5, 0x0400), // smallest normal
+            (5.960_464_5e-8, 0x0001), // smallest subnormal
+            (1.000_488_3, 0x3c00),    // ties to even: down
+            (1.001_464_8, 0x3c02),    // ties to even: up
+            (65520.0, 0x7c00),        // rounds up to infinity
+        ] {
+            assert_eq!(f32_to_f16(f), h, "{f}");
+        }
+        for h in (0u16..0x7c00).step_by(7).chain([0x03ff, 0x0001, 0x7bff]) {
+            assert_eq!(f32_to_f16(f16_to_f32(h)), h, "{h:#06x}");
+            assert_eq!(f32_to_f16(-f16_to_f32(h)), h | 0x8000, "-{h:#06x}");
+        }
+        assert!(f16_to_f32(0x7e00).is_nan());
+        assert_eq!(f16_to_f32(0xfc00), f32::NEG_INFINITY);
+    }
+
+    #[test]
+    fn lz4_layout_is_the_size_prefixed_block() {
+        let (msg, _) = encoded(Dtype::F16, Codec::Lz4);
+        assert_eq!(msg.payload[..4], msg.raw_size.to_le_bytes());
+        let raw = lz4_flex::block::decompress_size_prepended(&msg.payload).unwrap();
+        assert_eq!(raw.len(), msg.raw_size as usize);
+    }
+
+    #[test]
+    fn truncated_and_corrupt_payloads_are_refused() {
+        let (msg, _) = encoded(Dtype::F16, Codec::Lz4);
+        for cut in [0, 2, 4, 5, msg.payload.len() / 2, msg.payload.len() - 1] {
+            let mut m = msg.clone();
+            m.payload.truncate(cut);
+            let e = decode(&m).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    FeatureError::Truncated { .. }
+                        | FeatureError::Decompress(_)
+                        | FeatureError::DecompressedLength { .. }
+                ),
+                "cut {cut}: {e}"
+            );
+        }
+        let mut m = msg.clone();
+        m.payload[..4].copy_from_slice(&(msg.raw_size + 2).to_le_bytes());
+        assert!(matches!(
+            decode(&m),
+            Err(FeatureError::PrefixMismatch { .. })
+        ));
+        // Garbage after the prefix: either not a valid block or the wrong length,
+        // never a panic and never a silently short map.
+        let mut rng = 0x1234_5678u32;
+        for _ in 0..200 {
+            let mut m = msg.clone();
+            for b in m.payload.iter_mut().skip(4) {
+                rng ^= rng << 13;
+                rng ^= rng >> 17;
+                rng ^= rng << 5;
+                if rng.is_multiple_of(5) {
+                    *b = rng as u8;
+                }
+            }
+            if let Ok(map) = decode(&m) {
+                assert_eq!(map.values.len(), shape().len());
+            }
+        }
+        let (mut raw, _) = encoded(Dtype::F32, Codec::None);
+        raw.payload.pop();
+        assert!(matches!(
+            decode(&raw),
+            Err(FeatureError::PayloadLength { .. })
+        ));
+        raw.payload.extend_from_slice(&[0, 0]);
+        assert!(matches!(
+            decode(&raw),
+            Err(FeatureError::PayloadLength { .. })
+        ));
+    }
+
+    #[test]
+    fn non_finite_values_are_refused_both_ways() {
+        let mut msg = header();
+        let mut v = values(shape().len());
+        v[7] = f32::NAN;
+        assert!(matches!(
+            encode(&mut msg, shape(), &v, Dtype::F16, Codec::Lz4),
+            Err(FeatureError::NonFinite { index: 7, .. })
+        ));
+        v[7] = 1e6;
+        assert!(matches!(
+            encode(&mut msg, shape(), &v, Dtype::F16, Codec::Lz4),
+            Err(FeatureError::F16Overflow { index: 7, .. })
+        ));
+        // A payload carrying a NaN (f32) or an infinity (f16 bits).
+        let (mut m, _) = encoded(Dtype::F32, Codec::None);
+        m.payload[8..12].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(matches!(
+            decode(&m),
+            Err(FeatureError::NonFinite { index: 2, .. })
+        ));
+        let (mut m, _) = encoded(Dtype::F16, Codec::None);
+        m.payload[0..2].copy_from_slice(&0x7c00u16.to_le_bytes());
+        assert!(matches!(
+            decode(&m),
+            Err(FeatureError::NonFinite { index: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn header_problems_are_named() {
+        let (msg, _) = encoded(Dtype::F16, Codec::Lz4);
+        let check = |f: &dyn Fn(&mut BevFeature), want: &str| {
+            let mut m = msg.clone();
+            f(&mut m);
+            let e = decode(&m).unwrap_err().to_string();
+            assert!(e.contains(want), "{e:?} lacks {want:?}");
+        };
+        check(&|m| m.dtype = 9, "unknown dtype 9");
+        check(&|m| m.codec = 3, "unknown codec 3");
+        check(&|m| m.channels = 0, "`channels` is 0");
+        check(&|m| m.raw_size += 2, "does not match frames");
+        check(&|m| m.channels = 4, "does not match frames");
+        check(&|m| m.frame_stamps.clear(), "frame_stamps has 0 entries");
+        check(
+            &|m| {
+                m.frames = 6;
+                m.raw_size *= 6;
+                m.frame_stamps = vec![Time::default(); 6];
+            },
+            "exceeds history_frames",
+        );
+        check(&|m| m.resolution_m = 0.0, "not positive");
+        check(&|m| m.resolution_m = f32::NAN, "resolution_m is NaN");
+        check(&|m| m.x_max_m = f32::INFINITY, "x_max_m is inf");
+        check(&|m| m.x_max_m = -9.0, "is empty");
+        check(&|m| m.resolution_m = 1.0, "cells, width is 8");
+        check(&|m| m.pose.position.x = f64::NAN, "invalid pose");
+        check(&|m| m.pose.orientation.w = 2.0, "norm");
+        check(
+            &|m| {
+                m.height = 60_000;
+                m.width = 60_000;
+            },
+            "exceeds the limit",
+        );
+        let (mut i8msg, _) = encoded(Dtype::I8, Codec::None);
+        i8msg.scale = -1.0;
+        assert!(matches!(decode(&i8msg), Err(FeatureError::Scale(_))));
+        let mut msg = header();
+        assert!(matches!(
+            encode(&mut msg, shape(), &[1.0; 3], Dtype::F32, Codec::None),
+            Err(FeatureError::ValueCount { .. })
+        ));
+    }
+}
