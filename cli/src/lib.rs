@@ -49,6 +49,12 @@ pub enum Command {
     /// [name:=value ...]`), print their output prefixed per process, stop them all on
     /// Ctrl-C or when a required one exits.
     Launch(cmd::launch::LaunchArgs),
+    /// Train a model on scenario bags: single-frame detection, cached backbone
+    /// features, temporal + fusion + prediction, the F-Cooper baseline.
+    Train(Box<cmd::train::TrainArgs>),
+    /// Evaluate V2XPnP and the baselines (no fusion, late, early, F-Cooper) on
+    /// scenario bags: AP@0.3/0.5/0.7, ADE, FDE, MR, EPA per collaboration mode.
+    Eval(Box<cmd::eval::EvalArgs>),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -62,6 +68,8 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Play(args) => cmd::play::run(args, out),
         Command::Record(args) => cmd::record::run(args, out),
         Command::Launch(args) => cmd::launch::run(args, out),
+        Command::Train(args) => cmd::train::run(*args, out),
+        Command::Eval(args) => cmd::eval::run(*args, out),
     }
 }
 

@@ -79,6 +79,8 @@ pub struct Sweep {
     pub stamp_ns: u64,
     /// Pose of `<agent>/lidar` in `map` (the agent's own, noisy, localization).
     pub map_from_lidar: Isometry3<f64>,
+    /// Pose of the agent's `base_link` in `map` at `stamp_ns` (its odometry).
+    pub map_from_base: Isometry3<f64>,
     /// Points in `<agent>/lidar` (m).
     pub xyz_m: Vec<[f32; 3]>,
     /// Intensity per point (zeros when the cloud has none).
@@ -337,14 +339,20 @@ impl ScenarioBag {
     /// The pose of `agent`'s lidar in `map` at `stamp_ns` (its odometry there, or the
     /// nearest one within 50 ms).
     pub fn map_from_lidar(&self, agent: usize, stamp_ns: u64) -> Option<Isometry3<f64>> {
-        let poses = &self.odometry[agent];
+        Some(self.map_from_base(agent, stamp_ns)? * self.base_from_lidar[agent])
+    }
+
+    /// The pose of `agent`'s `base_link` in `map` at `stamp_ns` (its odometry there,
+    /// or the nearest one within 50 ms).
+    pub fn map_from_base(&self, agent: usize, stamp_ns: u64) -> Option<Isometry3<f64>> {
+        let poses = self.odometry.get(agent)?;
         let i = poses.partition_point(|(t, _)| *t < stamp_ns);
         let best = [i.checked_sub(1), Some(i)]
             .into_iter()
             .flatten()
             .filter_map(|j| poses.get(j))
             .min_by_key(|(t, _)| t.abs_diff(stamp_ns))?;
-        (best.0.abs_diff(stamp_ns) <= 50_000_000).then(|| best.1 * self.base_from_lidar[agent])
+        (best.0.abs_diff(stamp_ns) <= 50_000_000).then_some(best.1)
     }
 
     /// Stamps of the steps `samples` yields.
@@ -472,13 +480,15 @@ impl ScenarioBag {
                 source,
             }
         })?;
-        let Some(map_from_lidar) = self.map_from_lidar(agent, raw.log_time_ns) else {
+        let Some(map_from_base) = self.map_from_base(agent, raw.log_time_ns) else {
             return Ok(None);
         };
+        let map_from_lidar = map_from_base * self.base_from_lidar[agent];
         let n = points.xyz_m.len();
         Ok(Some(Sweep {
             stamp_ns: raw.log_time_ns,
             map_from_lidar,
+            map_from_base,
             intensity: points.intensity.unwrap_or_else(|| vec![0.0; n]),
             xyz_m: points.xyz_m,
         }))

@@ -20,6 +20,7 @@ pub mod map;
 pub mod network;
 pub mod nms;
 pub mod pillar;
+pub mod runtime;
 pub mod targets;
 pub mod temporal;
 pub mod voxel;

@@ -3,8 +3,10 @@
 pub mod bag;
 pub mod convert;
 pub mod demo;
+pub mod eval;
 pub mod launch;
 pub mod play;
 pub mod record;
 pub mod render;
 pub mod simulate;
+pub mod train;

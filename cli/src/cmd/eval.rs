@@ -1,0 +1,137 @@
+//! `v2xpnp eval --data BAG... --mode vc --methods no_fusion,late,early,fcooper,v2xpnp
+//! --json OUT.json`: the methods of [`v2xpnp_pipeline::evaluate`] with the shipped
+//! weights and config as defaults; prints the paper's table and writes
+//! `mode -> method -> {"ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"}`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context as _, Result};
+use clap::Args;
+use v2xpnp_models::device::parse_device;
+use v2xpnp_models::ModelConfig;
+use v2xpnp_pipeline::evaluate::{evaluate, EvalOptions, Method};
+use v2xpnp_pipeline::scene::Mode;
+
+/// A file of the source tree or install (`$V2XPNP_SHARE_DIR`, an install's
+/// `share/v2xpnp`, the source tree above the executable, the tree this was built
+/// from).
+pub fn share_path(rel: &str) -> PathBuf {
+    if let Ok(dir) = std::env::var("V2XPNP_SHARE_DIR") {
+        if !dir.is_empty() {
+            return Path::new(&dir).join(rel);
+        }
+    }
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        if let Some(prefix) = exe_dir.parent() {
+            let installed = prefix.join("share").join("v2xpnp").join(rel);
+            if installed.exists() {
+                return installed;
+            }
+        }
+        for dir in exe_dir.ancestors().skip(1) {
+            if dir.join("launch_yaml").is_dir() && dir.join("Cargo.toml").is_file() {
+                return dir.join(rel);
+            }
+        }
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(|p| p.join(rel))
+        .unwrap_or_else(|| PathBuf::from(rel))
+}
+
+/// `v2xpnp eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Scenario bags (held-out seeds).
+    #[arg(long, num_args = 1.., required = true)]
+    pub data: Vec<PathBuf>,
+    /// Collaboration modes: vc, ic, v2v, i2i (comma-separated).
+    #[arg(long, default_value = "vc", value_delimiter = ',')]
+    pub mode: Vec<String>,
+    /// Methods: no_fusion, late, early, fcooper, v2xpnp (comma-separated).
+    #[arg(
+        long,
+        default_value = "no_fusion,late,early,fcooper,v2xpnp",
+        value_delimiter = ','
+    )]
+    pub methods: Vec<String>,
+    /// Model configuration YAML (default: the shipped lite config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// V2XPnP weights (default: the shipped models/weights/lite.safetensors).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// F-Cooper weights (default: models/weights/lite_fcooper.safetensors).
+    #[arg(long)]
+    pub fcooper_weights: Option<PathBuf>,
+    /// Write the JSON report here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `v2xpnp eval`.
+pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
+    let config = args
+        .config
+        .clone()
+        .unwrap_or_else(|| share_path("models/configs/lite.yaml"));
+    let model = ModelConfig::load(&config)?;
+    let modes = args
+        .mode
+        .iter()
+        .map(|m| Mode::parse(m).with_context(|| format!("--mode {m}: expected vc, ic, v2v or i2i")))
+        .collect::<Result<Vec<_>>>()?;
+    let methods = args
+        .methods
+        .iter()
+        .map(|m| {
+            Method::parse(m).with_context(|| {
+                format!("--methods {m}: expected no_fusion, late, early, fcooper or v2xpnp")
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    for b in &args.data {
+        if !b.exists() {
+            bail!("evaluation bag {}: no such file or folder", b.display());
+        }
+    }
+    let weights = args
+        .weights
+        .clone()
+        .unwrap_or_else(|| share_path(&format!("models/weights/{}.safetensors", model.name)));
+    let fcooper_weights = Some(args.fcooper_weights.clone().unwrap_or_else(|| {
+        share_path(&format!(
+            "models/weights/{}_fcooper.safetensors",
+            model.name
+        ))
+    }));
+    let opts = EvalOptions {
+        model,
+        weights,
+        fcooper_weights,
+        device: parse_device(&args.device)?,
+        bags: args.data,
+        modes,
+        methods,
+        quiet: args.quiet,
+    };
+    let report = evaluate(&opts)?;
+    write!(out, "{}", report.to_table())?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, report.to_json_pretty()?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        writeln!(out, "wrote {}", path.display())?;
+    }
+    Ok(())
+}

@@ -1,0 +1,685 @@
+//! The network as the nodes and `v2xpnp eval` run it, one step at a time.
+//!
+//! - The **model frame** of an agent is its `base_link` (on the ground under a CAV, at
+//!   the foot of an RSU pole) levelled to its yaw and raised by
+//!   [`MODEL_FRAME_HEIGHT_M`], so a 5 m RSU and a 1.9 m CAV roof LiDAR see the road at
+//!   the same `z` and share one grid, one voxelizer range and one anchor height.
+//!   [`Pose2`] is that frame's pose in `map`; [`points_to_model`] moves a cloud into it.
+//! - [`Runtime`] holds one variable store with both halves. [`Runtime::encode_frame`]
+//!   turns one sweep into its BEV feature (what an agent caches per frame);
+//!   [`Runtime::agent_feature`] fuses a history of those frames into the compressed
+//!   feature an agent sends; [`Runtime::fuse`] is the ego's half: received features,
+//!   relative poses, agent types and the vector map to [`Detection`]s in `map`.
+//! - [`History`] keeps an agent's frames and picks the `T` slots of a step.
+//!
+//! Untrained weights are seeded (`tch::manual_seed(0)`) so that every process of a
+//! launch builds the same network.
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::anchors::Anchors;
+use crate::config::ModelConfig;
+use crate::decode::{decode, DetectedObject};
+use crate::error::ModelError;
+use crate::map::{MapBatch, MapInput, MapPolyline};
+use crate::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
+
+/// Height of every agent's model frame above its `base_link` (m).
+pub const MODEL_FRAME_HEIGHT_M: f64 = 1.9;
+
+/// Agent type codes (as `v2xpnp_msgs/BevFeature.agent_type`).
+pub const AGENT_CAV: u8 = 0;
+/// RSU.
+pub const AGENT_RSU: u8 = 1;
+
+fn invalid(what: &str, reason: impl Into<String>) -> ModelError {
+    ModelError::InvalidInput {
+        what: what.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Wraps an angle to `(-pi, pi]`.
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if w <= -std::f64::consts::PI {
+        w + std::f64::consts::TAU
+    } else {
+        w
+    }
+}
+
+/// A levelled pose in `map`: position (m) and yaw (rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose2 {
+    /// x in map (m).
+    pub x: f64,
+    /// y in map (m).
+    pub y: f64,
+    /// z in map (m).
+    pub z: f64,
+    /// Yaw (rad, counter-clockwise from the map's x axis).
+    pub yaw: f64,
+}
+
+impl Pose2 {
+    /// The model frame of an agent whose `base_link` is at `map_from_base`.
+    pub fn model_frame(map_from_base: &Isometry3<f64>) -> Self {
+        let t = map_from_base.translation.vector;
+        let (_, _, yaw) = map_from_base.rotation.euler_angles();
+        Self {
+            x: t.x,
+            y: t.y,
+            z: t.z + MODEL_FRAME_HEIGHT_M,
+            yaw,
+        }
+    }
+
+    /// As an isometry (`map_from_frame`).
+    pub fn isometry(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(self.x, self.y, self.z),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw),
+        )
+    }
+
+    /// `other`'s pose in this frame, planar: `(dx, dy, dyaw)`.
+    pub fn relative(&self, other: &Pose2) -> (f64, f64, f64) {
+        let [x, y] = self.to_local([other.x, other.y]);
+        (x, y, wrap_angle(other.yaw - self.yaw))
+    }
+
+    /// A map point in this frame (planar).
+    pub fn to_local(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        let (dx, dy) = (p[0] - self.x, p[1] - self.y);
+        [c * dx + s * dy, -s * dx + c * dy]
+    }
+
+    /// A point of this frame in map (planar).
+    pub fn to_map(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        [self.x + c * p[0] - s * p[1], self.y + s * p[0] + c * p[1]]
+    }
+
+    /// Planar distance to another pose (m).
+    pub fn distance(&self, other: &Pose2) -> f64 {
+        (self.x - other.x).hypot(self.y - other.y)
+    }
+}
+
+/// Moves a cloud from the LiDAR frame (at `map_from_lidar`) into the model frame
+/// `frame`, appending to `out`; non-finite points are skipped.
+pub fn points_to_model(
+    map_from_lidar: &Isometry3<f64>,
+    frame: &Pose2,
+    xyz: &[[f32; 3]],
+    intensity: &[f32],
+    out_xyz: &mut Vec<[f32; 3]>,
+    out_intensity: &mut Vec<f32>,
+) {
+    let m = (frame.isometry().inverse() * map_from_lidar).to_homogeneous();
+    let r = |i: usize, j: usize| m[(i, j)] as f32;
+    out_xyz.reserve(xyz.len());
+    out_intensity.reserve(xyz.len());
+    for (k, p) in xyz.iter().enumerate() {
+        if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
+            continue;
+        }
+        out_xyz.push([
+            r(0, 0) * p[0] + r(0, 1) * p[1] + r(0, 2) * p[2] + r(0, 3),
+            r(1, 0) * p[0] + r(1, 1) * p[1] + r(1, 2) * p[2] + r(1, 3),
+            r(2, 0) * p[0] + r(2, 1) * p[1] + r(2, 2) * p[2] + r(2, 3),
+        ]);
+        out_intensity.push(intensity.get(k).copied().unwrap_or(0.0));
+    }
+}
+
+/// One frame's BEV feature of one agent (before temporal fusion).
+#[derive(Debug)]
+pub struct FrameFeature {
+    /// The sweep's stamp (ns).
+    pub stamp_ns: i64,
+    /// The agent's model frame at that stamp.
+    pub pose: Pose2,
+    /// `[1, C, H, W]` on the model's device.
+    pub bev: Tensor,
+}
+
+/// What the history of one step looks like to the temporal blocks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HistoryLayout {
+    /// Each slot's pose in the current frame, oldest first (zeros where missing).
+    pub current_from_past: Vec<(f64, f64, f64)>,
+    /// Each slot's age (s) relative to the current frame.
+    pub ages_secs: Vec<f32>,
+    /// Which slots hold a frame (the last, current one always does).
+    pub mask: Vec<bool>,
+}
+
+impl HistoryLayout {
+    /// The layout of `slots` (oldest first; the last must be present) given each
+    /// present slot's `(stamp_ns, pose)`.
+    pub fn new(slots: &[Option<(i64, Pose2)>]) -> Result<Self, ModelError> {
+        let Some(Some((now, current))) = slots.last() else {
+            return Err(invalid("history", "the current frame is missing"));
+        };
+        let mut out = Self {
+            current_from_past: Vec::with_capacity(slots.len()),
+            ages_secs: Vec::with_capacity(slots.len()),
+            mask: Vec::with_capacity(slots.len()),
+        };
+        for s in slots {
+            match s {
+                Some((t, p)) => {
+                    out.current_from_past.push(current.relative(p));
+                    out.ages_secs.push(((now - t) as f64 * 1e-9) as f32);
+                    out.mask.push(true);
+                }
+                None => {
+                    out.current_from_past.push((0.0, 0.0, 0.0));
+                    out.ages_secs.push(0.0);
+                    out.mask.push(false);
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// An agent's recent frames, newest last.
+#[derive(Debug, Default)]
+pub struct History {
+    frames: VecDeque<FrameFeature>,
+}
+
+impl History {
+    /// An empty history.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Number of frames kept.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether no frame is kept.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Forgets every frame (an agent restart, time jumping back).
+    pub fn clear(&mut self) {
+        self.frames.clear();
+    }
+
+    /// The newest frame's stamp.
+    pub fn newest_ns(&self) -> Option<i64> {
+        self.frames.back().map(|f| f.stamp_ns)
+    }
+
+    /// Adds a frame; frames not newer than the newest are refused, frames older than
+    /// `keep_ns` before the new one are forgotten.
+    pub fn push(&mut self, frame: FrameFeature, keep_ns: i64) -> Result<(), ModelError> {
+        if let Some(newest) = self.newest_ns() {
+            if frame.stamp_ns <= newest {
+                return Err(invalid(
+                    "history",
+                    format!(
+                        "frame at {} ns is not newer than the newest ({newest} ns)",
+                        frame.stamp_ns
+                    ),
+                ));
+            }
+        }
+        let oldest = frame.stamp_ns - keep_ns;
+        self.frames.push_back(frame);
+        while self.frames.front().is_some_and(|f| f.stamp_ns < oldest) {
+            self.frames.pop_front();
+        }
+        Ok(())
+    }
+
+    /// The `t` slots of a step ending at the newest frame, `period_ns` apart, oldest
+    /// first: each slot takes the frame nearest its target time within
+    /// `tolerance_ns`, or stays empty.
+    pub fn slots(&self, t: usize, period_ns: i64, tolerance_ns: i64) -> Vec<Option<&FrameFeature>> {
+        let Some(now) = self.newest_ns() else {
+            return vec![None; t];
+        };
+        (0..t as i64)
+            .rev()
+            .map(|k| {
+                let target = now - k * period_ns;
+                self.frames
+                    .iter()
+                    .filter(|f| (f.stamp_ns - target).abs() <= tolerance_ns)
+                    .min_by_key(|f| (f.stamp_ns - target).abs())
+            })
+            .collect()
+    }
+}
+
+/// One agent's feature as the ego fuses it.
+#[derive(Debug)]
+pub struct AgentFeature {
+    /// [`AGENT_CAV`] or [`AGENT_RSU`].
+    pub agent_type: u8,
+    /// The agent's model frame in map at the feature's stamp.
+    pub pose: Pose2,
+    /// `[C / r, H, W]` or `[1, C / r, H, W]` (any device).
+    pub feature: Tensor,
+}
+
+/// One detected object in `map`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// Box centre in map (m).
+    pub center_m: [f64; 3],
+    /// Length, width, height (m).
+    pub size_m: [f64; 3],
+    /// Heading in map (rad).
+    pub yaw_rad: f64,
+    /// Score in (0, 1].
+    pub score: f32,
+    /// Future centres in map (m), `head.future_period_secs` apart, the first one
+    /// period ahead.
+    pub trajectory_m: Vec<[f64; 2]>,
+}
+
+impl Detection {
+    /// A detection of the grid of the frame `frame` moved into map.
+    pub fn from_local(d: &DetectedObject, frame: &Pose2) -> Self {
+        let b = d.box7.map(f64::from);
+        let [x, y] = frame.to_map([b[0], b[1]]);
+        Self {
+            center_m: [x, y, frame.z + b[2]],
+            size_m: [b[3], b[4], b[5]],
+            yaw_rad: wrap_angle(b[6] + frame.yaw),
+            score: d.score,
+            trajectory_m: d
+                .trajectory
+                .iter()
+                .map(|p| frame.to_map([f64::from(p[0]), f64::from(p[1])]))
+                .collect(),
+        }
+    }
+
+    /// `[x, y, z, l, w, h, yaw]` in the frame `frame`.
+    pub fn box7_in(&self, frame: &Pose2) -> [f32; 7] {
+        let [x, y] = frame.to_local([self.center_m[0], self.center_m[1]]);
+        [
+            x as f32,
+            y as f32,
+            (self.center_m[2] - frame.z) as f32,
+            self.size_m[0] as f32,
+            self.size_m[1] as f32,
+            self.size_m[2] as f32,
+            wrap_angle(self.yaw_rad - frame.yaw) as f32,
+        ]
+    }
+}
+
+/// A short stable hash (FNV-1a 64) for model ids.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Both halves of the network with their weights, ready for inference.
+#[derive(Debug)]
+pub struct Runtime {
+    /// The variable store (all weights).
+    pub vs: nn::VarStore,
+    /// The network.
+    pub net: V2xpnp,
+    /// Anchors of the grid.
+    pub anchors: Anchors,
+    /// `<config name>-<16 hex digits of the weights file's hash>` or
+    /// `<config name>-untrained`: senders and receivers must agree on it.
+    pub model_id: String,
+    device: Device,
+}
+
+impl Runtime {
+    /// Builds the network of `cfg` for `mode` on `device` and loads `weights` (all
+    /// tensors, names and shapes checked); `None` leaves the seeded initial weights.
+    pub fn load(
+        cfg: &ModelConfig,
+        weights: Option<&Path>,
+        device: Device,
+        mode: FusionMode,
+    ) -> Result<Self, ModelError> {
+        tch::manual_seed(0);
+        let mut vs = nn::VarStore::new(device);
+        let net = V2xpnp::new(&vs, cfg, mode)?;
+        let model_id = match weights {
+            Some(path) => {
+                crate::weights::load(&mut vs, path)?;
+                let bytes = std::fs::read(path).map_err(|e| ModelError::WeightsFile {
+                    file: path.display().to_string(),
+                    reason: e.to_string(),
+                })?;
+                format!("{}-{:016x}", cfg.name, fnv1a(&bytes))
+            }
+            None => format!("{}-untrained", cfg.name),
+        };
+        vs.freeze();
+        Ok(Self {
+            vs,
+            net,
+            anchors: Anchors::new(&cfg.anchors, &cfg.grid),
+            model_id,
+            device,
+        })
+    }
+
+    /// The device the network runs on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// The configuration.
+    pub fn cfg(&self) -> &ModelConfig {
+        &self.net.cfg
+    }
+
+    /// Feature map size `(C / r, H, W)` on the link.
+    pub fn link_shape(&self) -> (i64, i64, i64) {
+        let cfg = self.cfg();
+        (
+            crate::compress::compressed_channels(cfg),
+            cfg.grid.feature_rows(),
+            cfg.grid.feature_cols(),
+        )
+    }
+
+    /// The BEV feature of one sweep already in the model frame `pose`.
+    pub fn encode_frame(
+        &self,
+        stamp_ns: i64,
+        pose: Pose2,
+        xyz_model: &[[f32; 3]],
+        intensity: &[f32],
+    ) -> Result<FrameFeature, ModelError> {
+        let bev = tch::no_grad(|| self.net.agent.encode_sweep(xyz_model, intensity, false))?;
+        Ok(FrameFeature {
+            stamp_ns,
+            pose,
+            bev,
+        })
+    }
+
+    /// The compressed feature an agent sends for the history `slots` (oldest first;
+    /// the last, current one must be present).
+    ///
+    /// # Shapes
+    /// returns `[1, C / r, H, W]`.
+    pub fn agent_feature(&self, slots: &[Option<&FrameFeature>]) -> Result<Tensor, ModelError> {
+        let layout = HistoryLayout::new(
+            &slots
+                .iter()
+                .map(|s| s.map(|f| (f.stamp_ns, f.pose)))
+                .collect::<Vec<_>>(),
+        )?;
+        let Some(Some(current)) = slots.last() else {
+            return Err(invalid("history", "the current frame is missing"));
+        };
+        tch::no_grad(|| {
+            let frames: Vec<Tensor> = slots
+                .iter()
+                .map(|s| match s {
+                    Some(f) => f.bev.f_squeeze_dim(0),
+                    None => Ok(current.bev.f_squeeze_dim(0)?.f_zeros_like()?),
+                })
+                .collect::<Result<_, _>>()?;
+            let aligned = self
+                .net
+                .agent
+                .align_history(&Tensor::f_stack(&frames, 0)?, &layout.current_from_past)?
+                .f_unsqueeze(0)?; // [1, T, C, H, W]
+            let ages = Tensor::f_from_slice(&layout.ages_secs)?
+                .f_view([1, slots.len() as i64])?
+                .f_to_device(self.device)?;
+            let mask = mask_tensor(std::slice::from_ref(&layout.mask), self.device)?;
+            let fused = self.net.agent.fuse_history(&aligned, &ages, &mask, false)?;
+            self.net.agent.compress(&fused)
+        })
+    }
+
+    /// The map input of an ego at `ego` (`None` when the map branch is off or no map
+    /// is known).
+    pub fn map_input(
+        &self,
+        map: Option<&[MapPolyline]>,
+        ego: &Pose2,
+    ) -> Result<Option<MapInput>, ModelError> {
+        let cfg = self.cfg();
+        match map {
+            Some(polylines) if cfg.map.enabled => {
+                // ego_from_map: the map frame's pose seen from the ego.
+                let inv = Pose2 {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    yaw: 0.0,
+                };
+                let (x, y, yaw) = ego.relative(&inv);
+                Ok(Some(MapInput::build(
+                    polylines,
+                    (x, y, yaw),
+                    &cfg.grid,
+                    &cfg.map,
+                )?))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// The ego's half: `agents[0]` is the ego (its pose defines the output grid),
+    /// the others are peers already checked for range and age.
+    pub fn fuse(
+        &self,
+        agents: &[AgentFeature],
+        map: Option<&[MapPolyline]>,
+    ) -> Result<Vec<Detection>, ModelError> {
+        let Some(ego) = agents.first() else {
+            return Err(invalid("fusion", "no ego feature"));
+        };
+        let (cr, h, w) = self.link_shape();
+        let mut features = Vec::with_capacity(agents.len());
+        let mut poses = Vec::with_capacity(agents.len());
+        let mut types = Vec::with_capacity(agents.len());
+        for (i, a) in agents.iter().enumerate() {
+            let f = a.feature.f_reshape([-1])?;
+            if f.numel() != (cr * h * w) as usize {
+                return Err(invalid(
+                    "fusion",
+                    format!(
+                        "feature {i} has {} values, the link carries {cr} x {h} x {w}",
+                        f.numel()
+                    ),
+                ));
+            }
+            features.push(
+                f.f_view([cr, h, w])?
+                    .f_to_device(self.device)?
+                    .f_to_kind(Kind::Float)?,
+            );
+            poses.push(ego.pose.relative(&a.pose));
+            types.push(i64::from(a.agent_type.min(1)));
+        }
+        let map_input = self.map_input(map, &ego.pose)?;
+        let map_batch = match &map_input {
+            Some(m) => Some(MapBatch::from_inputs(&[m])?.to_device(self.device)?),
+            None => None,
+        };
+        let n = agents.len() as i64;
+        let out = tch::no_grad(|| {
+            let input = FusionInput {
+                features: Tensor::f_stack(&features, 0)?.f_unsqueeze(0)?,
+                ego_from_agent: vec![poses],
+                agent_types: Tensor::f_from_slice(&types)?
+                    .f_view([1, n])?
+                    .f_to_device(self.device)?,
+                agent_mask: mask_tensor(&[vec![true; agents.len()]], self.device)?,
+                map: map_batch.as_ref(),
+            };
+            self.net.ego.forward_t(&input, false)
+        })?;
+        let objects = decode(&out, &self.anchors, &self.cfg().post)?;
+        Ok(objects
+            .into_iter()
+            .next()
+            .unwrap_or_default()
+            .iter()
+            .map(|d| Detection::from_local(d, &ego.pose))
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(x: f64, y: f64, yaw: f64) -> Pose2 {
+        Pose2 { x, y, z: 0.0, yaw }
+    }
+
+    #[test]
+    fn relative_poses_and_points_agree() {
+        let a = pose(10.0, 5.0, 0.5);
+        let b = pose(-3.0, 8.0, -2.0);
+        let (dx, dy, dyaw) = a.relative(&b);
+        // b's origin seen from a, then back to map.
+        let back = a.to_map([dx, dy]);
+        assert!((back[0] - b.x).abs() < 1e-9 && (back[1] - b.y).abs() < 1e-9);
+        assert!((wrap_angle(a.yaw + dyaw) - b.yaw).abs() < 1e-9);
+        let p = [4.0, -7.0];
+        let q = a.to_map(a.to_local(p));
+        assert!((q[0] - p[0]).abs() < 1e-9 && (q[1] - p[1]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn points_move_into_the_levelled_model_frame() {
+        // A LiDAR 5 m up a pole, tilted down 10 degrees, base at (2, 3) facing +y.
+        let base = Isometry3::from_parts(
+            Translation3::new(2.0, 3.0, 0.5),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+        );
+        let base_from_lidar = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 5.0),
+            UnitQuaternion::from_euler_angles(0.0, 10f64.to_radians(), 0.0),
+        );
+        let map_from_lidar = base * base_from_lidar;
+        let frame = Pose2::model_frame(&base);
+        // A point on the ground 10 m in front of the base (in map: (2, 13, 0.5)).
+        let lidar_from_map = map_from_lidar.inverse();
+        let p = lidar_from_map * nalgebra::Point3::new(2.0, 13.0, 0.5);
+        let (mut xyz, mut i) = (Vec::new(), Vec::new());
+        points_to_model(
+            &map_from_lidar,
+            &frame,
+            &[[p.x as f32, p.y as f32, p.z as f32], [f32::NAN, 0.0, 0.0]],
+            &[0.5, 0.1],
+            &mut xyz,
+            &mut i,
+        );
+        assert_eq!(xyz.len(), 1);
+        assert_eq!(i, vec![0.5]);
+        let q = xyz[0];
+        assert!((q[0] - 10.0).abs() < 1e-4, "{q:?}");
+        assert!(q[1].abs() < 1e-4, "{q:?}");
+        assert!(
+            (f64::from(q[2]) + MODEL_FRAME_HEIGHT_M).abs() < 1e-4,
+            "{q:?}"
+        );
+    }
+
+    #[test]
+    fn history_slots_pick_the_nearest_frame_or_leave_a_gap() {
+        let mut h = History::new();
+        for t in [0i64, 500, 1000, 2000] {
+            h.push(
+                FrameFeature {
+                    stamp_ns: t * 1_000_000,
+                    pose: pose(t as f64, 0.0, 0.0),
+                    bev: Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+                },
+                10_000_000_000,
+            )
+            .unwrap();
+        }
+        let slots = h.slots(4, 500_000_000, 100_000_000);
+        let stamps: Vec<Option<i64>> = slots
+            .iter()
+            .map(|s| s.map(|f| f.stamp_ns / 1_000_000))
+            .collect();
+        assert_eq!(stamps, vec![Some(500), Some(1000), None, Some(2000)]);
+        let layout = HistoryLayout::new(
+            &slots
+                .iter()
+                .map(|s| s.map(|f| (f.stamp_ns, f.pose)))
+                .collect::<Vec<_>>(),
+        )
+        .unwrap();
+        assert_eq!(layout.mask, vec![true, true, false, true]);
+        assert!((layout.ages_secs[0] - 1.5).abs() < 1e-6);
+        assert!((layout.current_from_past[0].0 + 1500.0).abs() < 1e-9);
+        let older = FrameFeature {
+            stamp_ns: 0,
+            pose: pose(0.0, 0.0, 0.0),
+            bev: Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+        };
+        assert!(h.push(older, 10_000_000_000).is_err());
+    }
+
+    #[test]
+    fn an_untrained_runtime_runs_both_halves_deterministically() {
+        let cfg = ModelConfig::lite();
+        let rt = Runtime::load(&cfg, None, Device::Cpu, FusionMode::Attention).unwrap();
+        let rt2 = Runtime::load(&cfg, None, Device::Cpu, FusionMode::Attention).unwrap();
+        assert_eq!(rt.model_id, "lite-untrained");
+        let xyz: Vec<[f32; 3]> = (0..2000)
+            .map(|i| {
+                let a = i as f32 * 0.01;
+                [10.0 * a.cos(), 10.0 * a.sin(), -1.0]
+            })
+            .collect();
+        let inten = vec![0.3; xyz.len()];
+        let p = pose(0.0, 0.0, 0.0);
+        let f = rt.encode_frame(0, p, &xyz, &inten).unwrap();
+        let g = rt2.encode_frame(0, p, &xyz, &inten).unwrap();
+        assert!(f.bev.equal(&g.bev));
+        let feat = rt.agent_feature(&[None, Some(&f)]).unwrap();
+        let (cr, h, w) = rt.link_shape();
+        assert_eq!(feat.size(), vec![1, cr, h, w]);
+        let agents = [
+            AgentFeature {
+                agent_type: AGENT_CAV,
+                pose: p,
+                feature: feat.shallow_clone(),
+            },
+            AgentFeature {
+                agent_type: AGENT_RSU,
+                pose: pose(10.0, 0.0, 1.0),
+                feature: feat.shallow_clone(),
+            },
+        ];
+        let a = rt.fuse(&agents, None).unwrap();
+        let b = rt.fuse(&agents, None).unwrap();
+        assert_eq!(a, b);
+        let bad = [AgentFeature {
+            agent_type: AGENT_CAV,
+            pose: p,
+            feature: Tensor::zeros([3], (Kind::Float, Device::Cpu)),
+        }];
+        assert!(rt.fuse(&bad, None).is_err());
+    }
+}

@@ -1,0 +1,399 @@
+//! `v2xpnp eval`: every method on scenario bags, per collaboration mode, with the
+//! same runtime the nodes run ([`v2xpnp_models::runtime`]).
+//!
+//! | method | what the ego fuses |
+//! |---|---|
+//! | `no_fusion` | its own feature only |
+//! | `late` | every participant runs the model on its own feature; their boxes (with trajectories) go into the ego frame and through NMS |
+//! | `early` | the raw points of every participant, moved into the ego's model frame per history frame, through the single-agent path |
+//! | `fcooper` | every participant's feature, element-wise max after warping (its own fine-tuned ego weights) |
+//! | `v2xpnp` | every participant's feature, heterogeneous multi-agent attention |
+//!
+//! Participants: the ego of the mode ([`Mode::participants`]) and the peers the mode
+//! allows within the communication range at the step (the fusion node's rule).
+//! Steps: every 0.5 s with a full history of `T` frames.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use tch::Device;
+use v2xpnp_data::{SampleConfig, ScenarioBag};
+use v2xpnp_eval::report::{CollabMode, MethodInfo, Report};
+use v2xpnp_eval::{EvalConfig, Evaluator};
+use v2xpnp_models::map::MapPolyline;
+use v2xpnp_models::network::FusionMode;
+use v2xpnp_models::nms::nms;
+use v2xpnp_models::runtime::{AgentFeature, Detection, FrameFeature, Pose2, Runtime};
+use v2xpnp_models::ModelConfig;
+
+use crate::scene::{agent_type, map_polylines, Mode, ModelSweep};
+use crate::scoring::{score_steps, ScoredStep};
+
+/// The methods of the comparison.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// Ego only.
+    NoFusion,
+    /// Boxes exchanged, merged by NMS.
+    Late,
+    /// Raw points exchanged.
+    Early,
+    /// Max fusion of intermediate features.
+    FCooper,
+    /// Multi-agent attention (the product).
+    V2xpnp,
+}
+
+impl Method {
+    /// All, in the table's order.
+    pub const ALL: [Method; 5] = [
+        Self::NoFusion,
+        Self::Late,
+        Self::Early,
+        Self::FCooper,
+        Self::V2xpnp,
+    ];
+
+    /// Parses a `--methods` entry.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.key() == s)
+    }
+
+    /// The JSON key.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::NoFusion => "no_fusion",
+            Self::Late => "late",
+            Self::Early => "early",
+            Self::FCooper => "fcooper",
+            Self::V2xpnp => "v2xpnp",
+        }
+    }
+
+    fn info(self) -> MethodInfo {
+        let label = match self {
+            Self::NoFusion => "No Fusion",
+            Self::Late => "Late Fusion",
+            Self::Early => "Early Fusion",
+            Self::FCooper => "F-Cooper",
+            Self::V2xpnp => "V2XPnP",
+        };
+        MethodInfo::new(self.key(), label, true, true)
+    }
+}
+
+/// Everything `v2xpnp eval` needs.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// The model.
+    pub model: ModelConfig,
+    /// V2XPnP weights (also used by no_fusion, late and early).
+    pub weights: PathBuf,
+    /// F-Cooper weights (required when `fcooper` is evaluated).
+    pub fcooper_weights: Option<PathBuf>,
+    /// Device.
+    pub device: Device,
+    /// Bags.
+    pub bags: Vec<PathBuf>,
+    /// Collaboration modes.
+    pub modes: Vec<Mode>,
+    /// Methods.
+    pub methods: Vec<Method>,
+    /// Hide the progress bar.
+    pub quiet: bool,
+}
+
+fn collab(mode: Mode) -> CollabMode {
+    match mode {
+        Mode::Vc => CollabMode::Vc,
+        Mode::Ic => CollabMode::Ic,
+        Mode::V2v => CollabMode::V2v,
+        Mode::I2i => CollabMode::I2i,
+    }
+}
+
+/// Per-bag frame features of one runtime, encoded once per (agent, stamp).
+struct FrameCache<'a> {
+    rt: &'a Runtime,
+    bag: &'a ScenarioBag,
+    sweeps: HashMap<(usize, u64), Option<ModelSweep>>,
+    frames: HashMap<(usize, u64), Option<FrameFeature>>,
+    early: HashMap<(Vec<usize>, usize, u64), Option<FrameFeature>>,
+}
+
+impl<'a> FrameCache<'a> {
+    fn new(rt: &'a Runtime, bag: &'a ScenarioBag) -> Self {
+        Self {
+            rt,
+            bag,
+            sweeps: HashMap::new(),
+            frames: HashMap::new(),
+            early: HashMap::new(),
+        }
+    }
+
+    fn sweep(&mut self, agent: usize, stamp: u64) -> Result<Option<&ModelSweep>> {
+        if !self.sweeps.contains_key(&(agent, stamp)) {
+            let s = self
+                .bag
+                .sweep(agent, stamp)?
+                .map(|s| ModelSweep::from_sweep(&s));
+            self.sweeps.insert((agent, stamp), s);
+        }
+        Ok(self.sweeps[&(agent, stamp)].as_ref())
+    }
+
+    fn pose(&mut self, agent: usize, stamp: u64) -> Result<Option<Pose2>> {
+        Ok(self.sweep(agent, stamp)?.map(|s| s.pose))
+    }
+
+    fn frame(&mut self, agent: usize, stamp: u64) -> Result<()> {
+        if self.frames.contains_key(&(agent, stamp)) {
+            return Ok(());
+        }
+        let f = match self.sweep(agent, stamp)? {
+            Some(s) => {
+                let s = s.clone();
+                Some(
+                    self.rt
+                        .encode_frame(s.stamp_ns, s.pose, &s.xyz_m, &s.intensity)?,
+                )
+            }
+            None => None,
+        };
+        self.frames.insert((agent, stamp), f);
+        Ok(())
+    }
+
+    /// Early fusion: every participant's points in `ego`'s frame at `stamp`.
+    fn early_frame(&mut self, participants: &[usize], stamp: u64) -> Result<()> {
+        let key = (participants.to_vec(), participants[0], stamp);
+        if self.early.contains_key(&key) {
+            return Ok(());
+        }
+        let Some(ego) = self.pose(participants[0], stamp)? else {
+            self.early.insert(key, None);
+            return Ok(());
+        };
+        let (mut xyz, mut inten) = (Vec::new(), Vec::new());
+        for &a in participants {
+            if let Some(s) = self.sweep(a, stamp)? {
+                s.moved_to(&ego, &mut xyz, &mut inten);
+            }
+        }
+        let f = self.rt.encode_frame(stamp as i64, ego, &xyz, &inten)?;
+        self.early.insert(key, Some(f));
+        Ok(())
+    }
+}
+
+fn slot_stamps(t: u64, cfg: &ModelConfig) -> Vec<u64> {
+    let period = (cfg.temporal.frame_period_secs * 1e9).round() as u64;
+    (0..cfg.temporal.history_frames as u64)
+        .rev()
+        .filter_map(|k| t.checked_sub(k * period))
+        .collect()
+}
+
+/// The feature `agent` sends at `t` (None without a current sweep).
+fn agent_feature(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<Option<AgentFeature>> {
+    let stamps = slot_stamps(t, c.rt.cfg());
+    for &s in &stamps {
+        c.frame(agent, s)?;
+    }
+    let slots: Vec<Option<&FrameFeature>> = stamps
+        .iter()
+        .map(|s| c.frames[&(agent, *s)].as_ref())
+        .collect();
+    let Some(Some(current)) = slots.last() else {
+        return Ok(None);
+    };
+    let pose = current.pose;
+    let feature = c.rt.agent_feature(&slots)?;
+    Ok(Some(AgentFeature {
+        agent_type: agent_type(&c.bag.agents[agent]),
+        pose,
+        feature,
+    }))
+}
+
+fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
+    let boxes: Vec<[f32; 7]> = dets.iter().map(|d| d.box7_in(ego)).collect();
+    let scores: Vec<f32> = dets.iter().map(|d| d.score).collect();
+    let post = &rt.cfg().post;
+    nms(&boxes, &scores, post.nms_iou, post.max_detections)
+        .into_iter()
+        .map(|i| dets[i].clone())
+        .collect()
+}
+
+/// One method's steps on one bag and mode.
+fn run_method(
+    method: Method,
+    c: &mut FrameCache<'_>,
+    mode: Mode,
+    map: Option<&[MapPolyline]>,
+    pb: &ProgressBar,
+) -> Result<Vec<ScoredStep>> {
+    let bag = c.bag;
+    let rt = c.rt;
+    let (ego, all) = mode
+        .participants(bag)
+        .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
+    let sample_cfg = SampleConfig {
+        history_frames: rt.cfg().temporal.history_frames,
+        ..SampleConfig::default()
+    };
+    let mut out = Vec::new();
+    for t in bag.step_stamps(&sample_cfg) {
+        pb.inc(1);
+        if bag.objects_at(t, &sample_cfg).is_empty() {
+            continue;
+        }
+        let Some(ego_pose) = c.pose(ego, t)? else {
+            continue;
+        };
+        let mut parts = vec![ego];
+        for &a in &all[1..] {
+            if let Some(p) = c.pose(a, t)? {
+                if p.distance(&ego_pose) <= rt.cfg().fusion.comm_range_m {
+                    parts.push(a);
+                }
+            }
+        }
+        let detections = match method {
+            Method::NoFusion => match agent_feature(c, ego, t)? {
+                Some(f) => rt.fuse(&[f], map)?,
+                None => continue,
+            },
+            Method::V2xpnp | Method::FCooper => {
+                let mut feats = Vec::new();
+                for &a in &parts {
+                    if let Some(f) = agent_feature(c, a, t)? {
+                        feats.push(f);
+                    } else if a == ego {
+                        break;
+                    }
+                }
+                if feats.is_empty() {
+                    continue;
+                }
+                rt.fuse(&feats, map)?
+            }
+            Method::Late => {
+                let mut dets = Vec::new();
+                for &a in &parts {
+                    if let Some(f) = agent_feature(c, a, t)? {
+                        dets.extend(rt.fuse(&[f], map)?);
+                    }
+                }
+                late_merge(rt, &ego_pose, dets)
+            }
+            Method::Early => {
+                let stamps = slot_stamps(t, rt.cfg());
+                for &s in &stamps {
+                    c.early_frame(&parts, s)?;
+                }
+                let slots: Vec<Option<&FrameFeature>> = stamps
+                    .iter()
+                    .map(|s| c.early[&(parts.clone(), parts[0], *s)].as_ref())
+                    .collect();
+                if !matches!(slots.last(), Some(Some(_))) {
+                    continue;
+                }
+                let feature = rt.agent_feature(&slots)?;
+                rt.fuse(
+                    &[AgentFeature {
+                        agent_type: agent_type(&bag.agents[ego]),
+                        pose: ego_pose,
+                        feature,
+                    }],
+                    map,
+                )?
+            }
+        };
+        out.push(ScoredStep {
+            stamp_ns: t,
+            ego: ego_pose,
+            detections,
+        });
+    }
+    Ok(out)
+}
+
+/// Evaluates every method on every bag and mode.
+pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
+    if opts.bags.is_empty() {
+        bail!("no bags to evaluate");
+    }
+    let main = Runtime::load(
+        &opts.model,
+        Some(&opts.weights),
+        opts.device,
+        FusionMode::Attention,
+    )?;
+    let fcooper = if opts.methods.contains(&Method::FCooper) {
+        let path = opts.fcooper_weights.as_ref().context(
+            "fcooper needs its weights (--fcooper-weights, default models/weights/lite_fcooper.safetensors)",
+        )?;
+        Some(Runtime::load(
+            &opts.model,
+            Some(path),
+            opts.device,
+            FusionMode::Max,
+        )?)
+    } else {
+        None
+    };
+    let bags: Vec<ScenarioBag> = opts
+        .bags
+        .iter()
+        .map(|p| ScenarioBag::open(p).with_context(|| format!("evaluation bag {}", p.display())))
+        .collect::<Result<_>>()?;
+    let sample_cfg = SampleConfig {
+        history_frames: opts.model.temporal.history_frames,
+        ..SampleConfig::default()
+    };
+    let total: usize = bags
+        .iter()
+        .map(|b| b.step_stamps(&sample_cfg).len())
+        .sum::<usize>()
+        * opts.modes.len()
+        * opts.methods.len();
+    let pb = if opts.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "eval [{elapsed_precise}] {wide_bar} {pos}/{len} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut report = Report::new();
+    for &mode in &opts.modes {
+        for &method in &opts.methods {
+            pb.set_message(format!("{} {}", mode.label(), method.key()));
+            let mut eval = Evaluator::new(EvalConfig::default());
+            let rt = match method {
+                Method::FCooper => fcooper.as_ref().unwrap_or(&main),
+                _ => &main,
+            };
+            for bag in &bags {
+                if mode.participants(bag).is_none() {
+                    continue;
+                }
+                let map = bag.map.as_ref().map(map_polylines);
+                let mut cache = FrameCache::new(rt, bag);
+                let steps = run_method(method, &mut cache, mode, map.as_deref(), &pb)?;
+                eval.merge(&score_steps(bag, &steps, mode)?)?;
+            }
+            report.insert(collab(mode), method.info(), eval.metrics());
+        }
+    }
+    pb.finish_and_clear();
+    Ok(report)
+}

@@ -1,0 +1,13 @@
+//! From scenario bags to a trained, evaluated model.
+//!
+//! - [`scene`]: clouds in each agent's model frame, ground truth in a grid, maps,
+//!   collaboration modes, a seeded generator.
+//! - [`scoring`]: detections in `map` against a bag's ground truth (eval, demo, node
+//!   tests).
+//! - [`train`]: the staged schedule behind `v2xpnp train`.
+//! - [`evaluate`]: the methods behind `v2xpnp eval`.
+
+pub mod evaluate;
+pub mod scene;
+pub mod scoring;
+pub mod train;

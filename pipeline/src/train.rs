@@ -1,0 +1,858 @@
+//! `v2xpnp train`: the staged schedule on scenario bags.
+//!
+//! 1. **detect** — single-frame, single-agent detection: every agent's sweep (CAVs
+//!    and RSUs, at the bags' full sweep rate) is its own ego; the whole network runs
+//!    with one history frame and one agent, so every stage learns the grid. Scene
+//!    augmentation: the model frame is rotated by a random yaw and mirrored at random;
+//!    points, boxes, futures and the map move together (one transform per sample, the
+//!    same for every point and object).
+//! 2. **cache** — the pillar net and backbone are frozen; every sweep a step history
+//!    uses is encoded once (eval mode) and kept in memory as f16.
+//! 3. **fuse** — temporal attention, compression, decompression, multi-agent
+//!    attention, map attention and both heads train on the cached features with the
+//!    full history (`T` frames) and prediction loss: a random ego (CAV or RSU) per
+//!    sample, a random collaboration mode, peers within the communication range,
+//!    each dropped with probability `peer_dropout`, poses jittered like localization
+//!    noise.
+//! 4. **fcooper** — the F-Cooper baseline: the same encoder weights, max fusion on
+//!    the ego side, its decompressor, map attention and heads fine-tuned on the cache.
+//!
+//! Batches are prepared on a background thread (voxelization, target assignment,
+//! map inputs) so the optimizer never waits on the bags. Every `checkpoint_every`
+//! iterations the weights and the position in the schedule are saved
+//! (`checkpoint.safetensors`, `checkpoint.json`); `--resume` continues from there
+//! (Adam's moments restart). Metrics go to `metrics.jsonl`, one line per iteration.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+use v2xpnp_data::{SampleConfig, ScenarioBag};
+use v2xpnp_models::anchors::Anchors;
+use v2xpnp_models::loss::Loss;
+use v2xpnp_models::map::{MapBatch, MapInput, MapPolyline};
+use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
+use v2xpnp_models::runtime::{HistoryLayout, Pose2};
+use v2xpnp_models::targets::{assign, Targets};
+use v2xpnp_models::voxel::{PillarTensors, Voxelizer};
+use v2xpnp_models::ModelConfig;
+
+use crate::scene::{
+    agent_type, grid_truth, map_polylines, polylines_in, GridTruth, ModelSweep, Rng,
+};
+
+/// Everything `v2xpnp train` needs.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The model.
+    pub model: ModelConfig,
+    /// Training bags.
+    pub bags: Vec<PathBuf>,
+    /// Output directory (weights, checkpoints, metrics).
+    pub out_dir: PathBuf,
+    /// Device.
+    pub device: Device,
+    /// Seed of initialisation, shuffling and augmentation.
+    pub seed: u64,
+    /// Stage 1 iterations.
+    pub detect_iters: usize,
+    /// Stage 1 sweeps per batch.
+    pub detect_batch: usize,
+    /// Stage 1 learning rate.
+    pub detect_lr: f64,
+    /// Stage 3 iterations (one scene per iteration).
+    pub fuse_iters: usize,
+    /// Stage 3 learning rate.
+    pub fuse_lr: f64,
+    /// Stage 4 iterations (0: no F-Cooper weights).
+    pub fcooper_iters: usize,
+    /// Probability of dropping each peer in stage 3.
+    pub peer_dropout: f64,
+    /// Prediction loss scale in stage 1 (a single frame shows no motion).
+    pub detect_pred_scale: f64,
+    /// Iterations between checkpoints.
+    pub checkpoint_every: usize,
+    /// Continue from `out_dir/checkpoint.*`.
+    pub resume: bool,
+    /// Hide the progress bar (tests).
+    pub quiet: bool,
+}
+
+/// Where training is in the schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+struct Position {
+    stage: u8,
+    iteration: usize,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Serialize)]
+struct MetricLine {
+    stage: &'static str,
+    iteration: usize,
+    loss: f64,
+    cls: f64,
+    reg: f64,
+    pred: f64,
+    positives: i64,
+    lr: f64,
+    elapsed_secs: f64,
+}
+
+/// What training produced.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    /// V2XPnP weights.
+    pub weights: PathBuf,
+    /// F-Cooper weights, when trained.
+    pub fcooper: Option<PathBuf>,
+    /// Wall time (s).
+    pub elapsed_secs: f64,
+}
+
+/// A sweep reference: (bag, agent, stamp).
+type SweepKey = (usize, usize, u64);
+
+/// Frozen backbone features by sweep, with the sweep's model frame.
+type FeatureCache = HashMap<SweepKey, (Pose2, Tensor)>;
+
+/// A stage-1 batch, ready for the network.
+struct DetectBatch {
+    pillars: PillarTensors,
+    targets: Targets,
+    map: Option<MapBatch>,
+}
+
+/// A stage-3 scene: which cached frames, poses and targets.
+struct FuseScene {
+    /// Per participant (ego first): agent type and the `T` slots (cache keys).
+    agents: Vec<(u8, Vec<Option<SweepKey>>)>,
+    /// Each participant's current pose (jittered for peers).
+    poses: Vec<Pose2>,
+    targets: Targets,
+    map: Option<MapBatch>,
+}
+
+fn cosine_lr(base: f64, it: usize, total: usize) -> f64 {
+    let warm = 50.min(total / 10).max(1);
+    if it < warm {
+        return base * (it + 1) as f64 / warm as f64;
+    }
+    let p = (it - warm) as f64 / (total - warm).max(1) as f64;
+    base * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+}
+
+fn targets_of(anchors: &Anchors, gt: &GridTruth, cfg: &ModelConfig) -> Result<Targets> {
+    let m = gt.boxes.len() as i64;
+    let tf = cfg.head.future_steps as i64;
+    let boxes: Vec<f32> = gt.boxes.iter().flatten().copied().collect();
+    let fut: Vec<f32> = gt.futures.iter().flatten().flatten().copied().collect();
+    let val: Vec<bool> = gt.valid.iter().flatten().copied().collect();
+    Ok(assign(
+        anchors,
+        &Tensor::from_slice(&boxes).view([m, 7]),
+        &Tensor::from_slice(&fut).view([m, tf, 2]),
+        &Tensor::from_slice(&val).view([m, tf]),
+        &cfg.anchors,
+    )?)
+}
+
+fn map_batch(
+    cfg: &ModelConfig,
+    polylines: Option<&[MapPolyline]>,
+    frame: &Pose2,
+    mirror: bool,
+) -> Result<Option<MapInput>> {
+    match polylines {
+        Some(p) if cfg.map.enabled => {
+            let local = polylines_in(p, frame, mirror);
+            Ok(Some(MapInput::build(
+                &local,
+                (0.0, 0.0, 0.0),
+                &cfg.grid,
+                &cfg.map,
+            )?))
+        }
+        _ => Ok(None),
+    }
+}
+
+struct Scenes {
+    bags: Vec<ScenarioBag>,
+    maps: Vec<Option<Vec<MapPolyline>>>,
+}
+
+impl Scenes {
+    fn open(paths: &[PathBuf]) -> Result<Self> {
+        let mut bags = Vec::new();
+        let mut maps = Vec::new();
+        for p in paths {
+            let bag =
+                ScenarioBag::open(p).with_context(|| format!("training bag {}", p.display()))?;
+            maps.push(bag.map.as_ref().map(map_polylines));
+            bags.push(bag);
+        }
+        if bags.is_empty() {
+            bail!("no training bags given");
+        }
+        Ok(Self { bags, maps })
+    }
+
+    fn sweep(&self, (b, a, t): SweepKey) -> Result<Option<ModelSweep>> {
+        Ok(self.bags[b]
+            .sweep(a, t)?
+            .map(|s| ModelSweep::from_sweep(&s)))
+    }
+}
+
+/// Stage 1 items: every agent's sweep at every ego sweep stamp that has ground truth.
+fn detect_items(scenes: &Scenes) -> Vec<SweepKey> {
+    let cfg = SampleConfig::default();
+    let mut items = Vec::new();
+    for (b, bag) in scenes.bags.iter().enumerate() {
+        for &t in bag.cloud_stamps() {
+            if bag.objects_at(t, &cfg).is_empty() {
+                continue;
+            }
+            for a in 0..bag.agents.len() {
+                items.push((b, a, t));
+            }
+        }
+    }
+    items
+}
+
+fn spawn_detect_loader(
+    paths: Vec<PathBuf>,
+    cfg: ModelConfig,
+    batch: usize,
+    iters: usize,
+    start: usize,
+    seed: u64,
+) -> Result<(Receiver<Result<DetectBatch>>, usize)> {
+    let scenes = Scenes::open(&paths)?;
+    let items = detect_items(&scenes);
+    if items.is_empty() {
+        bail!("the training bags have no sweeps with ground truth");
+    }
+    let n_items = items.len();
+    let (tx, rx) = sync_channel(4);
+    std::thread::spawn(move || {
+        let voxelizer = Voxelizer::new(&cfg.grid, &cfg.pillars);
+        let anchors = Anchors::new(&cfg.anchors, &cfg.grid);
+        let sample_cfg = SampleConfig::default();
+        let mut rng = Rng::new(seed ^ 0xde7ec7);
+        let mut order: Vec<usize> = (0..items.len()).collect();
+        rng.shuffle(&mut order);
+        let mut cursor = (start * batch) % order.len();
+        for _ in start..iters {
+            let mut make = || -> Result<DetectBatch> {
+                let mut pillars = Vec::with_capacity(batch);
+                let mut targets = Vec::with_capacity(batch);
+                let mut maps = Vec::with_capacity(batch);
+                while pillars.len() < batch {
+                    if cursor >= order.len() {
+                        rng.shuffle(&mut order);
+                        cursor = 0;
+                    }
+                    let key = items[order[cursor]];
+                    cursor += 1;
+                    let (b, a, t) = key;
+                    let bag = &scenes.bags[b];
+                    let Some(raw) = bag.sweep(a, t)? else {
+                        continue;
+                    };
+                    // Augmentation: rotate the model frame, mirror at random.
+                    let mut s = ModelSweep::from_sweep(&raw);
+                    let theta = rng.range(-0.5, 0.5);
+                    let mirror = rng.uniform() < 0.5;
+                    let mut frame = s.pose;
+                    frame.yaw += theta;
+                    let (mut xyz, mut inten) = (Vec::new(), Vec::new());
+                    s.moved_to(&frame, &mut xyz, &mut inten);
+                    if mirror {
+                        for p in &mut xyz {
+                            p[1] = -p[1];
+                        }
+                    }
+                    s.xyz_m = xyz;
+                    s.intensity = inten;
+                    let name = bag.agents[a].name.as_str();
+                    let objects = bag.objects_at(t, &sample_cfg);
+                    let gt = grid_truth(&objects, &frame, &cfg.grid, name, &[name], mirror);
+                    targets.push(targets_of(&anchors, &gt, &cfg)?);
+                    maps.push(map_batch(&cfg, scenes.maps[b].as_deref(), &frame, mirror)?);
+                    pillars.push(voxelizer.voxelize(&s.xyz_m, &s.intensity)?);
+                }
+                let map = if maps.iter().all(Option::is_some) {
+                    let refs: Vec<&MapInput> = maps.iter().flatten().collect();
+                    Some(MapBatch::from_inputs(&refs)?)
+                } else {
+                    None
+                };
+                Ok(DetectBatch {
+                    pillars: PillarTensors::from_batch(&pillars, Device::Cpu)?,
+                    targets: Targets::stack(&targets)?,
+                    map,
+                })
+            };
+            if tx.send(make()).is_err() {
+                return;
+            }
+        }
+    });
+    Ok((rx, n_items))
+}
+
+fn pillars_to(p: PillarTensors, device: Device) -> PillarTensors {
+    PillarTensors {
+        features: p.features.to_device(device),
+        coords: p.coords.to_device(device),
+        num_points: p.num_points.to_device(device),
+        batch_index: p.batch_index.to_device(device),
+        batch_size: p.batch_size,
+    }
+}
+
+fn map_to(m: Option<MapBatch>, device: Device) -> Result<Option<MapBatch>> {
+    Ok(match m {
+        Some(m) => Some(m.to_device(device)?),
+        None => None,
+    })
+}
+
+fn progress(total: usize, start: usize, label: &str, quiet: bool) -> ProgressBar {
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total as u64)
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>8} [{elapsed_precise}] {wide_bar} {pos}/{len} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_prefix(label.to_string());
+    pb.set_position(start as u64);
+    pb
+}
+
+struct Trainer<'a> {
+    opts: &'a TrainOptions,
+    metrics: File,
+    started: Instant,
+}
+
+impl Trainer<'_> {
+    fn checkpoint(&self, vs: &nn::VarStore, pos: Position) -> Result<()> {
+        let dir = &self.opts.out_dir;
+        v2xpnp_models::weights::save(vs, &dir.join("checkpoint.safetensors"))?;
+        std::fs::write(dir.join("checkpoint.json"), serde_json::to_string(&pos)?)
+            .with_context(|| format!("writing {}", dir.join("checkpoint.json").display()))?;
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn log(
+        &mut self,
+        stage: &'static str,
+        iteration: usize,
+        terms: &v2xpnp_models::loss::LossTerms,
+        positives: i64,
+        lr: f64,
+        pb: &ProgressBar,
+    ) -> Result<f64> {
+        let v = |t: &Tensor| t.double_value(&[]);
+        let line = MetricLine {
+            stage,
+            iteration,
+            loss: v(&terms.total),
+            cls: v(&terms.cls),
+            reg: v(&terms.reg),
+            pred: v(&terms.pred),
+            positives,
+            lr,
+            elapsed_secs: self.started.elapsed().as_secs_f64(),
+        };
+        if !line.loss.is_finite() {
+            bail!(
+                "{stage} iteration {iteration}: the loss is not finite ({})",
+                line.loss
+            );
+        }
+        writeln!(self.metrics, "{}", serde_json::to_string(&line)?)?;
+        pb.set_message(format!(
+            "loss {:.3} (cls {:.3} reg {:.3} pred {:.3})",
+            line.loss, line.cls, line.reg, line.pred
+        ));
+        Ok(line.loss)
+    }
+}
+
+fn freeze(vs: &nn::VarStore, prefixes: &[&str]) {
+    for (name, t) in vs.variables() {
+        if prefixes.iter().any(|p| name.starts_with(p)) {
+            let _ = t.set_requires_grad(false);
+        }
+    }
+}
+
+/// Encodes every sweep a step history uses with the frozen pillar net and backbone.
+fn build_cache(
+    net: &V2xpnp,
+    scenes: &Scenes,
+    cfg: &ModelConfig,
+    device: Device,
+    quiet: bool,
+) -> Result<(FeatureCache, Vec<(usize, u64)>)> {
+    let sample_cfg = SampleConfig {
+        history_frames: cfg.temporal.history_frames,
+        ..SampleConfig::default()
+    };
+    let step_ns = (sample_cfg.step_secs * 1e9).round() as u64;
+    let mut keys = Vec::new();
+    let mut steps = Vec::new();
+    for (b, bag) in scenes.bags.iter().enumerate() {
+        for t in bag.step_stamps(&sample_cfg) {
+            if bag.objects_at(t, &sample_cfg).is_empty() {
+                continue;
+            }
+            steps.push((b, t));
+            for a in 0..bag.agents.len() {
+                for k in 0..sample_cfg.history_frames as u64 {
+                    if let Some(s) = t.checked_sub(k * step_ns) {
+                        keys.push((b, a, s));
+                    }
+                }
+            }
+        }
+    }
+    keys.sort_unstable();
+    keys.dedup();
+    let pb = progress(keys.len(), 0, "cache", quiet);
+    let mut cache = HashMap::with_capacity(keys.len());
+    for key in keys {
+        pb.inc(1);
+        let Some(s) = scenes.sweep(key)? else {
+            continue;
+        };
+        let bev = tch::no_grad(|| net.agent.encode_sweep(&s.xyz_m, &s.intensity, false))?
+            .squeeze_dim(0)
+            .to_kind(Kind::Half)
+            .to_device(Device::Cpu);
+        let _ = device;
+        cache.insert(key, (s.pose, bev));
+    }
+    pb.finish();
+    Ok((cache, steps))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn spawn_fuse_loader(
+    paths: Vec<PathBuf>,
+    cfg: ModelConfig,
+    steps: Vec<(usize, u64)>,
+    poses: Arc<HashMap<SweepKey, Pose2>>,
+    iters: usize,
+    start: usize,
+    seed: u64,
+    peer_dropout: f64,
+) -> Result<Receiver<Result<FuseScene>>> {
+    let scenes = Scenes::open(&paths)?;
+    let (tx, rx) = sync_channel(4);
+    std::thread::spawn(move || {
+        let anchors = Anchors::new(&cfg.anchors, &cfg.grid);
+        let sample_cfg = SampleConfig::default();
+        let t_frames = cfg.temporal.history_frames as u64;
+        let step_ns = (cfg.temporal.frame_period_secs * 1e9).round() as u64;
+        let mut rng = Rng::new(seed ^ 0xf05e);
+        for _ in 0..start {
+            rng.next_u64();
+        }
+        for _ in start..iters {
+            let make = |rng: &mut Rng| -> Result<Option<FuseScene>> {
+                let (b, t) = steps[rng.below(steps.len())];
+                let bag = &scenes.bags[b];
+                let n = bag.agents.len();
+                let ego = rng.below(n);
+                let Some(&ego_pose) = poses.get(&(b, ego, t)) else {
+                    return Ok(None);
+                };
+                // Collaboration mode: all, CAVs only or RSUs only.
+                let filter = rng.below(4);
+                let mut agents = vec![ego];
+                for a in (0..n).filter(|&a| a != ego) {
+                    let is_rsu = bag.agents[a].is_rsu;
+                    let allowed = match filter {
+                        1 => !is_rsu,
+                        2 => is_rsu,
+                        _ => true,
+                    };
+                    let Some(p) = poses.get(&(b, a, t)) else {
+                        continue;
+                    };
+                    if allowed
+                        && p.distance(&ego_pose) <= cfg.fusion.comm_range_m
+                        && rng.uniform() >= peer_dropout
+                        && agents.len() < cfg.fusion.max_agents
+                    {
+                        agents.push(a);
+                    }
+                }
+                let mut out_agents = Vec::with_capacity(agents.len());
+                let mut out_poses = Vec::with_capacity(agents.len());
+                for (i, &a) in agents.iter().enumerate() {
+                    let slots: Vec<Option<SweepKey>> = (0..t_frames)
+                        .rev()
+                        .map(|k| {
+                            let s = t.checked_sub(k * step_ns)?;
+                            poses.contains_key(&(b, a, s)).then_some((b, a, s))
+                        })
+                        .collect();
+                    let mut p = poses[&(b, a, t)];
+                    if i > 0 {
+                        p.x += rng.range(-0.2, 0.2);
+                        p.y += rng.range(-0.2, 0.2);
+                        p.yaw += rng.range(-0.01, 0.01);
+                    }
+                    out_agents.push((agent_type(&bag.agents[a]), slots));
+                    out_poses.push(p);
+                }
+                let names: Vec<&str> = agents
+                    .iter()
+                    .map(|&a| bag.agents[a].name.as_str())
+                    .collect();
+                let objects = bag.objects_at(t, &sample_cfg);
+                let gt = grid_truth(&objects, &ego_pose, &cfg.grid, names[0], &names, false);
+                let map = map_batch(&cfg, scenes.maps[b].as_deref(), &ego_pose, false)?
+                    .map(|m| MapBatch::from_inputs(&[&m]))
+                    .transpose()?;
+                Ok(Some(FuseScene {
+                    agents: out_agents,
+                    poses: out_poses,
+                    targets: targets_of(&anchors, &gt, &cfg)?,
+                    map,
+                }))
+            };
+            let scene = loop {
+                match make(&mut rng) {
+                    Ok(Some(s)) => break Ok(s),
+                    Ok(None) => continue,
+                    Err(e) => break Err(e),
+                }
+            };
+            if tx.send(scene).is_err() {
+                return;
+            }
+        }
+    });
+    Ok(rx)
+}
+
+/// The forward pass of stage 3/4 on one scene.
+fn fuse_forward(
+    net: &V2xpnp,
+    scene: &FuseScene,
+    cache: &FeatureCache,
+    device: Device,
+) -> Result<v2xpnp_models::head::HeadOutput> {
+    let mut aligned = Vec::with_capacity(scene.agents.len());
+    let mut ages = Vec::new();
+    let mut masks = Vec::new();
+    for (_, slots) in &scene.agents {
+        let layout = HistoryLayout::new(
+            &slots
+                .iter()
+                .map(|k| k.and_then(|k| cache.get(&k).map(|(p, _)| (k.2 as i64, *p))))
+                .collect::<Vec<_>>(),
+        )?;
+        let current = slots
+            .last()
+            .copied()
+            .flatten()
+            .and_then(|k| cache.get(&k))
+            .context("a participant without its current frame")?;
+        let frames: Vec<Tensor> = slots
+            .iter()
+            .map(|k| match k.and_then(|k| cache.get(&k)) {
+                Some((_, f)) => f.to_device(device).to_kind(Kind::Float),
+                None => current
+                    .1
+                    .to_device(device)
+                    .to_kind(Kind::Float)
+                    .zeros_like(),
+            })
+            .collect();
+        let stacked = Tensor::stack(&frames, 0);
+        aligned.push(
+            net.agent
+                .align_history(&stacked, &layout.current_from_past)?,
+        );
+        ages.extend(layout.ages_secs);
+        masks.push(layout.mask);
+    }
+    let n = scene.agents.len() as i64;
+    let t = masks[0].len() as i64;
+    let frames = Tensor::stack(&aligned, 0); // [N, T, C, H, W]
+    let ages = Tensor::from_slice(&ages).view([n, t]).to_device(device);
+    let mask = mask_tensor(&masks, device)?;
+    let fused = net.agent.fuse_history(&frames, &ages, &mask, true)?; // [N, C, H, W]
+    let sent = net.agent.compress(&fused)?; // [N, C/r, H, W]
+    let ego = scene.poses[0];
+    let types: Vec<i64> = scene.agents.iter().map(|(t, _)| i64::from(*t)).collect();
+    let input = FusionInput {
+        features: sent.unsqueeze(0),
+        ego_from_agent: vec![scene.poses.iter().map(|p| ego.relative(p)).collect()],
+        agent_types: Tensor::from_slice(&types).view([1, n]).to_device(device),
+        agent_mask: mask_tensor(&[vec![true; n as usize]], device)?,
+        map: scene.map.as_ref(),
+    };
+    Ok(net.ego.forward_t(&input, true)?)
+}
+
+fn load_position(dir: &Path) -> Result<Option<Position>> {
+    let p = dir.join("checkpoint.json");
+    if !p.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    Ok(Some(serde_json::from_str(&text).with_context(|| {
+        format!("{}: not a checkpoint position", p.display())
+    })?))
+}
+
+/// Runs the schedule.
+pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+    let cfg = &opts.model;
+    let device = opts.device;
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    tch::manual_seed(opts.seed as i64);
+    let mut vs = nn::VarStore::new(device);
+    let net = V2xpnp::new(&vs, cfg, FusionMode::Attention)?;
+    let mut pos = Position {
+        stage: 1,
+        iteration: 0,
+    };
+    if opts.resume {
+        if let Some(p) = load_position(&opts.out_dir)? {
+            v2xpnp_models::weights::load(&mut vs, &opts.out_dir.join("checkpoint.safetensors"))?;
+            tracing::info!("resuming at stage {} iteration {}", p.stage, p.iteration);
+            pos = p;
+        }
+    }
+    let metrics = File::options()
+        .create(true)
+        .append(true)
+        .open(opts.out_dir.join("metrics.jsonl"))
+        .with_context(|| format!("opening {}", opts.out_dir.join("metrics.jsonl").display()))?;
+    let mut trainer = Trainer {
+        opts,
+        metrics,
+        started: Instant::now(),
+    };
+    let loss = Loss::new(&cfg.loss);
+
+    // Stage 1: single-frame detection.
+    if pos.stage == 1 {
+        let (rx, n_items) = spawn_detect_loader(
+            opts.bags.clone(),
+            cfg.clone(),
+            opts.detect_batch,
+            opts.detect_iters,
+            pos.iteration,
+            opts.seed,
+        )?;
+        tracing::info!(
+            "stage 1: {n_items} sweeps, {} iterations",
+            opts.detect_iters
+        );
+        let mut opt = nn::Adam::default().wd(1e-4).build(&vs, opts.detect_lr)?;
+        let pb = progress(opts.detect_iters, pos.iteration, "detect", opts.quiet);
+        for it in pos.iteration..opts.detect_iters {
+            let batch = rx.recv().context("the stage-1 loader stopped")??;
+            let lr = cosine_lr(opts.detect_lr, it, opts.detect_iters);
+            opt.set_lr(lr);
+            let b = batch.pillars.batch_size;
+            let pillars = pillars_to(batch.pillars, device);
+            let map = map_to(batch.map, device)?;
+            let bev = net.agent.encode_pillars(&pillars, true)?; // [B, C, H, W]
+            let frames = bev.unsqueeze(1);
+            let ages = Tensor::zeros([b, 1], (Kind::Float, device));
+            let mask = Tensor::ones([b, 1], (Kind::Bool, device));
+            let fused = net.agent.fuse_history(&frames, &ages, &mask, true)?;
+            let sent = net.agent.compress(&fused)?;
+            let input = FusionInput {
+                features: sent.unsqueeze(1),
+                ego_from_agent: vec![vec![(0.0, 0.0, 0.0)]; b as usize],
+                agent_types: Tensor::zeros([b, 1], (Kind::Int64, device)),
+                agent_mask: Tensor::ones([b, 1], (Kind::Bool, device)),
+                map: map.as_ref(),
+            };
+            let out = net.ego.forward_t(&input, true)?;
+            let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
+            opt.backward_step_clip_norm(&terms.total, 10.0);
+            trainer.log("detect", it, &terms, batch.targets.num_positive(), lr, &pb)?;
+            pb.inc(1);
+            if (it + 1) % opts.checkpoint_every == 0 {
+                trainer.checkpoint(
+                    &vs,
+                    Position {
+                        stage: 1,
+                        iteration: it + 1,
+                    },
+                )?;
+            }
+        }
+        pb.finish();
+        v2xpnp_models::weights::save(&vs, &opts.out_dir.join("stage1.safetensors"))?;
+        pos = Position {
+            stage: 3,
+            iteration: 0,
+        };
+        trainer.checkpoint(&vs, pos)?;
+    }
+
+    // Stage 2: cache the frozen features.
+    let scenes = Scenes::open(&opts.bags)?;
+    freeze(&vs, &["agent.pillars", "agent.backbone"]);
+    let (cache, steps) = build_cache(&net, &scenes, cfg, device, opts.quiet)?;
+    if steps.is_empty() {
+        bail!("the training bags have no step with a full history and ground truth");
+    }
+    let poses: Arc<HashMap<SweepKey, Pose2>> =
+        Arc::new(cache.iter().map(|(k, (p, _))| (*k, *p)).collect());
+    tracing::info!(
+        "stage 2: cached {} frames for {} steps",
+        cache.len(),
+        steps.len()
+    );
+
+    // Stage 3: temporal + fusion + prediction.
+    if pos.stage == 3 {
+        let rx = spawn_fuse_loader(
+            opts.bags.clone(),
+            cfg.clone(),
+            steps.clone(),
+            poses.clone(),
+            opts.fuse_iters,
+            pos.iteration,
+            opts.seed,
+            opts.peer_dropout,
+        )?;
+        let mut opt = nn::Adam::default().wd(1e-4).build(&vs, opts.fuse_lr)?;
+        let pb = progress(opts.fuse_iters, pos.iteration, "fuse", opts.quiet);
+        for it in pos.iteration..opts.fuse_iters {
+            let scene = rx.recv().context("the stage-3 loader stopped")??;
+            let lr = cosine_lr(opts.fuse_lr, it, opts.fuse_iters);
+            opt.set_lr(lr);
+            let out = fuse_forward(&net, &scene, &cache, device)?;
+            let terms = loss.compute(&out, &scene.targets, 1.0)?;
+            opt.backward_step_clip_norm(&terms.total, 10.0);
+            trainer.log("fuse", it, &terms, scene.targets.num_positive(), lr, &pb)?;
+            pb.inc(1);
+            if (it + 1) % opts.checkpoint_every == 0 {
+                trainer.checkpoint(
+                    &vs,
+                    Position {
+                        stage: 3,
+                        iteration: it + 1,
+                    },
+                )?;
+            }
+        }
+        pb.finish();
+        pos = Position {
+            stage: 4,
+            iteration: 0,
+        };
+        trainer.checkpoint(&vs, pos)?;
+    }
+    let weights = opts.out_dir.join(format!("{}.safetensors", cfg.name));
+    v2xpnp_models::weights::save(&vs, &weights)?;
+
+    // Stage 4: F-Cooper from the same encoder.
+    let mut fcooper = None;
+    if opts.fcooper_iters > 0 {
+        tch::manual_seed(opts.seed as i64 + 1);
+        let mut fvs = nn::VarStore::new(device);
+        let fnet = V2xpnp::new(&fvs, cfg, FusionMode::Max)?;
+        fvs.copy(&vs)?;
+        let fpath = opts
+            .out_dir
+            .join(format!("{}_fcooper.safetensors", cfg.name));
+        let start = if pos.stage == 4 { pos.iteration } else { 0 };
+        if start > 0
+            && opts
+                .out_dir
+                .join("fcooper_checkpoint.safetensors")
+                .is_file()
+        {
+            v2xpnp_models::weights::load(
+                &mut fvs,
+                &opts.out_dir.join("fcooper_checkpoint.safetensors"),
+            )?;
+        }
+        freeze(&fvs, &["agent."]);
+        let rx = spawn_fuse_loader(
+            opts.bags.clone(),
+            cfg.clone(),
+            steps.clone(),
+            poses.clone(),
+            opts.fcooper_iters,
+            start,
+            opts.seed + 1,
+            opts.peer_dropout,
+        )?;
+        let mut opt = nn::Adam::default().wd(1e-4).build(&fvs, opts.fuse_lr)?;
+        let pb = progress(opts.fcooper_iters, start, "fcooper", opts.quiet);
+        for it in start..opts.fcooper_iters {
+            let scene = rx.recv().context("the stage-4 loader stopped")??;
+            let lr = cosine_lr(opts.fuse_lr, it, opts.fcooper_iters);
+            opt.set_lr(lr);
+            let out = fuse_forward(&fnet, &scene, &cache, device)?;
+            let terms = loss.compute(&out, &scene.targets, 1.0)?;
+            opt.backward_step_clip_norm(&terms.total, 10.0);
+            trainer.log("fcooper", it, &terms, scene.targets.num_positive(), lr, &pb)?;
+            pb.inc(1);
+            if (it + 1) % opts.checkpoint_every == 0 {
+                v2xpnp_models::weights::save(
+                    &fvs,
+                    &opts.out_dir.join("fcooper_checkpoint.safetensors"),
+                )?;
+                trainer.checkpoint(
+                    &vs,
+                    Position {
+                        stage: 4,
+                        iteration: it + 1,
+                    },
+                )?;
+            }
+        }
+        pb.finish();
+        v2xpnp_models::weights::save(&fvs, &fpath)?;
+        fcooper = Some(fpath);
+    }
+    trainer.checkpoint(
+        &vs,
+        Position {
+            stage: 5,
+            iteration: 0,
+        },
+    )?;
+    Ok(TrainSummary {
+        weights,
+        fcooper,
+        elapsed_secs: trainer.started.elapsed().as_secs_f64(),
+    })
+}
