@@ -11,11 +11,22 @@
 //!   resolution.
 //! - [`launch`]: the ROS 2 launch YAML format resolved into the processes that
 //!   `v2xpnp launch` starts.
+//! - [`agent`] and [`fusion`]: the logic of the `agent_node` and `fusion_node`
+//!   executables (`src/bin/`), over an injected [`transport::Transport`] and
+//!   [`clock::Clock`], so tests run them in one process on the in-process transport;
+//!   [`convert`] holds their message conventions, [`drops`] their drop counters,
+//!   [`node`] what both share (errors, start-up, shutdown).
 //!
 //! See `nodes/README.md` for the QoS each backend honours, the iceoryx2 settings,
 //! DDS pacing and the test harness.
 
+pub mod agent;
+pub mod clock;
+pub mod convert;
+pub mod drops;
+pub mod fusion;
 pub mod launch;
 pub mod netns;
+pub mod node;
 pub mod params;
 pub mod transport;

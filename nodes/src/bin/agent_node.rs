@@ -1,0 +1,74 @@
+//! `agent_node`: one CAV's or RSU's LiDAR history to one compressed BEV feature per
+//! step (`v2xpnp_nodes::agent`). Configured as a ROS 2 node:
+//!
+//! ```text
+//! agent_node --ros-args -r __ns:=/cav1 --params-file launch_yaml/params/nodes.yaml \
+//!     -p agent_id:=cav1 -p agent_index:=1
+//! ```
+//!
+//! Parameters: `launch_yaml/README.md`. SIGINT or SIGTERM stops it.
+
+use std::process::ExitCode;
+
+use v2xpnp_nodes::agent::{self, AgentNode};
+use v2xpnp_nodes::node::{self, NodeError};
+use v2xpnp_nodes::params::{AgentNodeParams, NodeConfig};
+use v2xpnp_nodes::{clock, transport};
+
+fn run() -> Result<(), NodeError> {
+    let cfg = NodeConfig::from_env("agent_node", "/")?;
+    node::init_tracing(&cfg);
+    let params = cfg.typed::<AgentNodeParams>()?;
+    let mut p = params.node;
+    p.validate(&cfg.fqn())?;
+    agent::resolve_topics(&cfg, &mut p)?;
+    let stop = node::shutdown_flag()?;
+    let runtime = node::load_runtime(&p.model_config, &p.weights, &p.device)?;
+    let t = transport::open(
+        node::transport_kind(p.transport),
+        &transport::TransportOptions::from_env(cfg.name())?,
+    )?;
+    let clock = clock::open(params.use_sim_time, &*t)?;
+    tracing::info!(
+        "{}: {} ({}) on {}, model {}, {} Hz, T = {}: {} + {} -> {}",
+        cfg.fqn(),
+        p.agent_id,
+        match p.agent_type {
+            v2xpnp_nodes::params::AgentType::Cav => "cav",
+            v2xpnp_nodes::params::AgentType::Rsu => "rsu",
+        },
+        t.kind(),
+        runtime.model_id,
+        p.step_hz,
+        p.history_frames,
+        p.points_topic,
+        p.odometry_topic,
+        p.features_topic
+    );
+    let mut node = AgentNode::new(&cfg.fqn(), p, &runtime, &*t, clock)?;
+    node.run(&stop)?;
+    let s = node.stats();
+    tracing::info!(
+        "{}: stopped after {} clouds, {} features, {} resets; dropped: {}",
+        cfg.fqn(),
+        s.clouds,
+        s.steps,
+        s.resets,
+        match node.drops().summary() {
+            d if d.is_empty() => "nothing".to_string(),
+            d => d,
+        }
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("agent_node: {e}");
+            eprintln!("agent_node: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

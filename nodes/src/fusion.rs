@@ -1,0 +1,639 @@
+//! The fusion node's logic (one per ego): the agents' BEV features and the vector map
+//! in, boxes with predicted trajectories out.
+//!
+//! - **Inputs**: `features_topic` (every agent's `BevFeature`, the ego's own among
+//!   them: the one whose `agent_id` is this node's), `states_topic` (`AgentState`s),
+//!   `map_topic` (`VectorMap`, transient-local).
+//! - **When it fuses**: the ego's own feature at stamp `t` opens a step. The step is
+//!   fused as soon as every peer that is expected for `t` has a feature at `t` or
+//!   later (within [`STEP_MATCH_NS`]); a peer is expected when its last `AgentState`
+//!   is at `t` or later, or its newest feature is from the previous `max_delay_secs`.
+//!   Otherwise it fuses with what it has when the ego's next feature arrives or after
+//!   [`PEER_WAIT`] of wall time (not sim time: a replay at any rate, or one whose
+//!   nodes lag behind `/clock`, waits the same). So a replay gives the same outputs
+//!   whatever the processes' timing, as long as the peers keep up. The clock only
+//!   detects time jumping back (a looping bag), which clears every buffered feature.
+//! - **Which peers**: per peer, the newest buffered feature not after
+//!   `t + STEP_MATCH_NS` (else its oldest). Dropped, counted by reason in
+//!   [`FusionNode::drops`] and logged rate-limited: `mode` (the collaboration mode
+//!   excludes the peer's type), `model_id` (another encoder), `stale` (older than
+//!   `max_delay_secs` before `t`), `future` (more than `max_delay_secs` after `t`),
+//!   `out_of_range` (model frames farther apart than `comm_range_m`, planar), `decode`
+//!   (the payload fails [`feature::decode`] or has another shape than the link),
+//!   `capacity` (beyond the model's `fusion.max_agents`, farthest first).
+//! - **Outputs**: `PredictedObjects` and `MarkerArray` in `map`, stamped `t`
+//!   ([`crate::convert`] has the field conventions), also when nothing is detected.
+//! - Bad input (an ego feature that does not decode, a feature of another model, an
+//!   invalid map) is dropped and counted; the node keeps running.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use tch::Tensor;
+use v2xpnp_models::map::MapPolyline;
+use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
+use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
+use v2xpnp_msgs::feature::{self, Shape};
+use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
+use v2xpnp_msgs::visualization_msgs::MarkerArray;
+use v2xpnp_rosbag::Qos;
+
+use crate::clock::{Clock, JUMP_BACK_NS};
+use crate::convert::{markers, pose2_of_pose, predicted_objects};
+use crate::drops::Drops;
+use crate::node::{drain, Result};
+use crate::params::{AgentType, FusionNodeParams, NodeConfig};
+use crate::transport::{Transport, TransportExt, TypedPublisher, TypedSubscriber};
+
+/// Features of different agents this close in time belong to the same step (ns).
+pub const STEP_MATCH_NS: i64 = 100_000_000;
+
+/// Longest wall-clock wait for late peers once the ego's feature is there.
+pub const PEER_WAIT: Duration = Duration::from_secs(1);
+
+/// Features kept per peer.
+const PEER_BUFFER: usize = 4;
+
+/// Resolves the topic parameters of a fusion node in its namespace.
+///
+/// # Errors
+///
+/// An invalid topic name.
+pub fn resolve_topics(cfg: &NodeConfig, p: &mut FusionNodeParams) -> Result<()> {
+    for t in [
+        &mut p.features_topic,
+        &mut p.states_topic,
+        &mut p.map_topic,
+        &mut p.objects_topic,
+        &mut p.markers_topic,
+    ] {
+        *t = cfg.resolve_topic(t)?;
+    }
+    Ok(())
+}
+
+/// What one fusion step did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FusionReport {
+    /// The step's stamp (the ego feature's), ns.
+    pub stamp_ns: i64,
+    /// Peers fused (agent ids, sorted), the ego not included.
+    pub fused: Vec<String>,
+    /// Peers dropped with the reason (sorted by id).
+    pub dropped: Vec<(String, &'static str)>,
+    /// Detections published.
+    pub detections: usize,
+    /// Publisher's wall clock to this node taking the ego's feature (ns).
+    pub receive_ns: Option<u64>,
+    /// Decoding every payload used.
+    pub decode: Duration,
+    /// The fusion network, decoding and NMS.
+    pub inference: Duration,
+    /// Building and publishing the objects and markers.
+    pub publish: Duration,
+    /// This node's wall clock when the objects were published (ns since the epoch).
+    pub published_wall_ns: u64,
+}
+
+/// Counters of a fusion node.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FusionStats {
+    /// Features received (all agents).
+    pub features: u64,
+    /// Steps published.
+    pub steps: u64,
+    /// Peer features fused over all steps.
+    pub peers_fused: u64,
+}
+
+#[derive(Debug)]
+struct Received {
+    msg: BevFeature,
+    receive_ns: Option<u64>,
+}
+
+/// One fusion node over any transport (see the module docs).
+#[derive(Debug)]
+pub struct FusionNode<'r> {
+    p: FusionNodeParams,
+    runtime: &'r Runtime,
+    clock: Box<dyn Clock>,
+    features: TypedSubscriber<BevFeature>,
+    states: TypedSubscriber<AgentState>,
+    map_sub: TypedSubscriber<VectorMap>,
+    objects: TypedPublisher<PredictedObjects>,
+    markers: TypedPublisher<MarkerArray>,
+    peers: BTreeMap<String, VecDeque<Received>>,
+    peer_states: BTreeMap<String, AgentState>,
+    map: Option<Vec<MapPolyline>>,
+    pending: Option<(Received, Instant)>,
+    last_ego_ns: Option<i64>,
+    drops: Drops,
+    stats: FusionStats,
+    last: Option<FusionReport>,
+}
+
+fn agent_type_of(code: u8) -> Option<AgentType> {
+    match code {
+        BevFeature::AGENT_CAV => Some(AgentType::Cav),
+        BevFeature::AGENT_RSU => Some(AgentType::Rsu),
+        _ => None,
+    }
+}
+
+impl<'r> FusionNode<'r> {
+    /// Creates the node's endpoints on `transport` (`p`'s topics absolute, `p`
+    /// valid); `name` prefixes its logs.
+    ///
+    /// # Errors
+    ///
+    /// When an endpoint cannot be created.
+    pub fn new(
+        name: &str,
+        p: FusionNodeParams,
+        runtime: &'r Runtime,
+        transport: &dyn Transport,
+        clock: Box<dyn Clock>,
+    ) -> Result<Self> {
+        let features = transport.subscriber::<BevFeature>(&p.features_topic, &Qos::reliable(32))?;
+        let states = transport.subscriber::<AgentState>(&p.states_topic, &Qos::reliable(32))?;
+        let map_sub = transport.subscriber::<VectorMap>(&p.map_topic, &Qos::transient_local())?;
+        let objects =
+            transport.publisher::<PredictedObjects>(&p.objects_topic, &Qos::reliable(10))?;
+        let markers = transport.publisher::<MarkerArray>(&p.markers_topic, &Qos::reliable(10))?;
+        Ok(Self {
+            p,
+            runtime,
+            clock,
+            features,
+            states,
+            map_sub,
+            objects,
+            markers,
+            peers: BTreeMap::new(),
+            peer_states: BTreeMap::new(),
+            map: None,
+            pending: None,
+            last_ego_ns: None,
+            drops: Drops::new(name),
+            stats: FusionStats::default(),
+            last: None,
+        })
+    }
+
+    /// What was dropped, by reason.
+    pub fn drops(&self) -> &Drops {
+        &self.drops
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> FusionStats {
+        self.stats
+    }
+
+    /// The last step's report.
+    pub fn last_report(&self) -> Option<&FusionReport> {
+        self.last.as_ref()
+    }
+
+    /// Whether the vector map has arrived.
+    pub fn has_map(&self) -> bool {
+        self.map.is_some()
+    }
+
+    /// Waits up to `timeout` for features, handles everything that arrived and fuses
+    /// the ego's step when it is ready; returns the number of steps published.
+    ///
+    /// # Errors
+    ///
+    /// Only when a subscription fails for good; bad input is dropped and counted.
+    pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
+        let before = self.stats.steps;
+        self.drain_side_inputs();
+        let mut got = Vec::new();
+        let drops = &mut self.drops;
+        match self.features.recv_timeout(timeout) {
+            Ok(Some(m)) => got.push(m),
+            Ok(None) => {}
+            Err(e) => drops.drop("bad_feature", e),
+        }
+        drain(
+            &mut self.features,
+            |m| got.push(m),
+            |e| drops.drop("bad_feature", e),
+        );
+        // States are published before features: take the ones that came with these.
+        self.drain_side_inputs();
+        for m in got {
+            let receive_ns = m
+                .info
+                .source_time_ns
+                .map(|s| m.info.receive_time_ns.saturating_sub(s));
+            self.on_feature(Received {
+                msg: m.msg,
+                receive_ns,
+            });
+        }
+        if self.pending_ready() {
+            self.fuse_pending();
+        }
+        Ok((self.stats.steps - before) as usize)
+    }
+
+    /// Fuses the pending step, if any, with what has arrived (at shutdown, in tests).
+    pub fn flush(&mut self) -> usize {
+        let before = self.stats.steps;
+        self.drain_side_inputs();
+        self.fuse_pending();
+        (self.stats.steps - before) as usize
+    }
+
+    /// Runs until `stop` is set, then fuses a pending step.
+    ///
+    /// # Errors
+    ///
+    /// As [`FusionNode::spin_once`].
+    pub fn run(&mut self, stop: &AtomicBool) -> Result<()> {
+        while !stop.load(Ordering::SeqCst) {
+            if self.spin_once(Duration::from_millis(20))? > 0 {
+                if let Some(r) = &self.last {
+                    tracing::debug!(
+                        "step {} ns: {} detections, peers {:?}, dropped {:?}, decode {:?}, \
+                         inference {:?}, publish {:?}",
+                        r.stamp_ns,
+                        r.detections,
+                        r.fused,
+                        r.dropped,
+                        r.decode,
+                        r.inference,
+                        r.publish
+                    );
+                }
+            }
+        }
+        self.flush();
+        Ok(())
+    }
+
+    fn reset(&mut self, why: &str) {
+        tracing::warn!("{}: {why}: forgetting every feature", self.p.agent_id);
+        self.peers.clear();
+        self.peer_states.clear();
+        self.pending = None;
+        self.last_ego_ns = None;
+    }
+
+    fn drain_side_inputs(&mut self) {
+        let mut states = Vec::new();
+        let mut maps = Vec::new();
+        let drops = &mut self.drops;
+        drain(
+            &mut self.states,
+            |m| states.push(m.msg),
+            |e| drops.drop("bad_state", e),
+        );
+        drain(
+            &mut self.map_sub,
+            |m| maps.push(m.msg),
+            |e| drops.drop("bad_map", e),
+        );
+        for s in states {
+            let p = &s.pose.position;
+            if s.agent_id.is_empty() || ![p.x, p.y, p.z].iter().all(|v| v.is_finite()) {
+                self.drops.drop(
+                    "bad_state",
+                    format!("AgentState of {:?}: no id or a non-finite pose", s.agent_id),
+                );
+                continue;
+            }
+            self.peer_states.insert(s.agent_id.clone(), s);
+        }
+        for m in maps {
+            self.on_map(m);
+        }
+        if let Some(jump) = self.clock.take_jump_back() {
+            self.reset(&format!(
+                "/clock jumped back by {:.3} s",
+                jump as f64 * 1e-9
+            ));
+        }
+    }
+
+    fn on_map(&mut self, m: VectorMap) {
+        let mut polylines = Vec::with_capacity(m.polylines.len());
+        let mut bad = 0usize;
+        for p in &m.polylines {
+            let pts: Vec<[f64; 2]> = p.points.iter().map(|q| [q.x, q.y]).collect();
+            if pts.len() < 2 || !pts.iter().flatten().all(|v| v.is_finite()) {
+                bad += 1;
+                continue;
+            }
+            polylines.push((p.lane_type, pts));
+        }
+        if bad > 0 {
+            self.drops.drop(
+                "bad_map",
+                format!(
+                    "map {:?}: {bad} of {} polylines have fewer than 2 points or non-finite ones",
+                    m.map_id,
+                    m.polylines.len()
+                ),
+            );
+        }
+        tracing::info!(
+            "{}: vector map {:?} with {} polylines",
+            self.p.agent_id,
+            m.map_id,
+            polylines.len()
+        );
+        self.map = Some(polylines);
+    }
+
+    fn on_feature(&mut self, r: Received) {
+        self.stats.features += 1;
+        let id = r.msg.agent_id.clone();
+        let stamp = r.msg.header.stamp.as_nanos();
+        if id.is_empty() {
+            self.drops
+                .drop("bad_feature", "a BevFeature without agent_id");
+            return;
+        }
+        if id == self.p.agent_id {
+            if let Some(last) = self.last_ego_ns {
+                if stamp < last - JUMP_BACK_NS {
+                    self.reset(&format!(
+                        "the ego's feature stamp jumped back by {:.3} s",
+                        (last - stamp) as f64 * 1e-9
+                    ));
+                } else if stamp <= last {
+                    self.drops.drop(
+                        "time_backwards",
+                        format!("ego feature at {stamp} ns is not newer than {last} ns"),
+                    );
+                    return;
+                }
+            }
+            self.last_ego_ns = Some(stamp);
+            if self.pending.is_some() {
+                self.fuse_pending();
+            }
+            self.pending = Some((r, Instant::now()));
+            return;
+        }
+        let buf = self.peers.entry(id).or_default();
+        if let Some(newest) = buf.back().map(|b| b.msg.header.stamp.as_nanos()) {
+            if stamp < newest - JUMP_BACK_NS {
+                buf.clear(); // the peer restarted or its bag looped
+            }
+        }
+        buf.retain(|b| b.msg.header.stamp.as_nanos() != stamp);
+        let at = buf.partition_point(|b| b.msg.header.stamp.as_nanos() < stamp);
+        buf.insert(at, r);
+        while buf.len() > PEER_BUFFER {
+            buf.pop_front();
+        }
+    }
+
+    fn max_delay_ns(&self) -> i64 {
+        (self.p.max_delay_secs * 1e9).round() as i64
+    }
+
+    /// Whether the pending step has every expected peer, or waited long enough.
+    fn pending_ready(&mut self) -> bool {
+        let Some((ego, since)) = &self.pending else {
+            return false;
+        };
+        let t = ego.msg.header.stamp.as_nanos();
+        if since.elapsed() >= PEER_WAIT {
+            return true;
+        }
+        let max_delay = self.max_delay_ns();
+        let mut ids: Vec<&String> = self.peers.keys().chain(self.peer_states.keys()).collect();
+        ids.sort();
+        ids.dedup();
+        for id in ids {
+            if *id == self.p.agent_id {
+                continue;
+            }
+            let newest = self
+                .peers
+                .get(id)
+                .and_then(|b| b.back())
+                .map(|b| (b.msg.header.stamp.as_nanos(), b.msg.agent_type));
+            let state = self.peer_states.get(id);
+            let agent_type = newest
+                .map(|n| n.1)
+                .or(state.map(|s| s.agent_type))
+                .and_then(agent_type_of);
+            if !agent_type.is_some_and(|a| self.p.collaboration_mode.accepts(a)) {
+                continue;
+            }
+            let has_step = newest.is_some_and(|(s, _)| s >= t - STEP_MATCH_NS);
+            if has_step {
+                continue;
+            }
+            let announced = state.is_some_and(|s| s.header.stamp.as_nanos() >= t - STEP_MATCH_NS);
+            let recent = newest.is_some_and(|(s, _)| s >= t - max_delay - STEP_MATCH_NS);
+            if announced || recent {
+                return false;
+            }
+        }
+        true
+    }
+
+    fn decode_tensor(&self, msg: &BevFeature) -> std::result::Result<Tensor, String> {
+        let map = feature::decode(msg).map_err(|e| e.to_string())?;
+        let (c, h, w) = self.runtime.link_shape();
+        let want = Shape {
+            frames: 1,
+            channels: c as u32,
+            height: h as u32,
+            width: w as u32,
+        };
+        if map.shape != want {
+            return Err(format!("shape {:?}, the link carries {want:?}", map.shape));
+        }
+        Tensor::f_from_slice(&map.values)
+            .and_then(|t| t.f_view([c, h, w]))
+            .map_err(|e| e.to_string())
+    }
+
+    fn fuse_pending(&mut self) {
+        let Some((ego, _)) = self.pending.take() else {
+            return;
+        };
+        let t = ego.msg.header.stamp.as_nanos();
+        let t0 = Instant::now();
+        let me = self.p.agent_id.clone();
+        if ego.msg.model_id != self.runtime.model_id {
+            self.drops.drop(
+                "model_id",
+                format!(
+                    "{me} (ego) at {t} ns: model_id {:?}, this node runs {:?}",
+                    ego.msg.model_id, self.runtime.model_id
+                ),
+            );
+            return;
+        }
+        let ego_feature = match self.decode_tensor(&ego.msg) {
+            Ok(f) => f,
+            Err(e) => {
+                self.drops
+                    .drop("decode", format!("{me} (ego) at {t} ns: {e}"));
+                return;
+            }
+        };
+        let ego_pose = pose2_of_pose(&ego.msg.pose);
+        let max_delay = self.max_delay_ns();
+        let mut report = FusionReport {
+            stamp_ns: t,
+            receive_ns: ego.receive_ns,
+            ..Default::default()
+        };
+        let mut candidates: Vec<(f64, String, AgentFeature)> = Vec::new();
+        let mut dropped: Vec<(String, &'static str, String)> = Vec::new();
+        for (id, buf) in &self.peers {
+            let Some(r) = buf
+                .iter()
+                .rev()
+                .find(|b| b.msg.header.stamp.as_nanos() <= t + STEP_MATCH_NS)
+                .or(buf.front())
+            else {
+                continue;
+            };
+            let m = &r.msg;
+            let s = m.header.stamp.as_nanos();
+            let Some(agent_type) = agent_type_of(m.agent_type) else {
+                dropped.push((
+                    id.clone(),
+                    "decode",
+                    format!("unknown agent_type {}", m.agent_type),
+                ));
+                continue;
+            };
+            if !self.p.collaboration_mode.accepts(agent_type) {
+                dropped.push((
+                    id.clone(),
+                    "mode",
+                    format!(
+                        "{agent_type:?} peers are not fused in {:?}",
+                        self.p.collaboration_mode
+                    ),
+                ));
+                continue;
+            }
+            if m.model_id != self.runtime.model_id {
+                dropped.push((
+                    id.clone(),
+                    "model_id",
+                    format!(
+                        "model_id {:?}, this node runs {:?}",
+                        m.model_id, self.runtime.model_id
+                    ),
+                ));
+                continue;
+            }
+            if t - s > max_delay {
+                dropped.push((
+                    id.clone(),
+                    "stale",
+                    format!(
+                        "feature at {s} ns is {:.3} s older than the ego's",
+                        (t - s) as f64 * 1e-9
+                    ),
+                ));
+                continue;
+            }
+            if s - t > max_delay {
+                dropped.push((
+                    id.clone(),
+                    "future",
+                    format!(
+                        "feature at {s} ns is {:.3} s after the ego's",
+                        (s - t) as f64 * 1e-9
+                    ),
+                ));
+                continue;
+            }
+            let pose = pose2_of_pose(&m.pose);
+            let d = ego_pose.distance(&pose);
+            if d.is_nan() || d > self.p.comm_range_m {
+                dropped.push((
+                    id.clone(),
+                    "out_of_range",
+                    format!(
+                        "{d:.1} m from the ego (comm_range_m {})",
+                        self.p.comm_range_m
+                    ),
+                ));
+                continue;
+            }
+            match self.decode_tensor(m) {
+                Ok(f) => candidates.push((
+                    d,
+                    id.clone(),
+                    AgentFeature {
+                        agent_type: m.agent_type,
+                        pose,
+                        feature: f,
+                    },
+                )),
+                Err(e) => dropped.push((id.clone(), "decode", e)),
+            }
+        }
+        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let capacity = self.runtime.cfg().fusion.max_agents.saturating_sub(1);
+        for (d, id, _) in candidates.iter().skip(capacity) {
+            dropped.push((
+                id.clone(),
+                "capacity",
+                format!("{d:.1} m away, beyond the {capacity} nearest peers the model fuses"),
+            ));
+        }
+        candidates.truncate(capacity);
+        for (id, reason, detail) in &dropped {
+            self.drops
+                .drop(reason, format!("{id} at step {t} ns: {detail}"));
+            report.dropped.push((id.clone(), reason));
+        }
+        let mut agents = vec![AgentFeature {
+            agent_type: ego.msg.agent_type,
+            pose: ego_pose,
+            feature: ego_feature,
+        }];
+        for (_, id, a) in candidates {
+            report.fused.push(id);
+            agents.push(a);
+        }
+        report.fused.sort();
+        report.dropped.sort();
+        let t1 = Instant::now();
+        let detections: Vec<Detection> = match self.runtime.fuse(&agents, self.map.as_deref()) {
+            Ok(d) => d,
+            Err(e) => {
+                self.drops.drop("inference", format!("step at {t} ns: {e}"));
+                return;
+            }
+        };
+        let t2 = Instant::now();
+        let period = self.runtime.cfg().head.future_period_secs;
+        let objects = predicted_objects(&detections, t, &me, period);
+        let marks = markers(&detections, t);
+        if let Err(e) = self.objects.publish(&objects) {
+            self.drops.drop("publish", e);
+        }
+        if let Err(e) = self.markers.publish(&marks) {
+            self.drops.drop("publish", e);
+        }
+        let t3 = Instant::now();
+        self.stats.steps += 1;
+        self.stats.peers_fused += report.fused.len() as u64;
+        report.detections = detections.len();
+        report.decode = t1 - t0;
+        report.inference = t2 - t1;
+        report.publish = t3 - t2;
+        report.published_wall_ns = crate::transport::now_ns();
+        self.last = Some(report);
+    }
+}
