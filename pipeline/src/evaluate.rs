@@ -114,6 +114,9 @@ fn collab(mode: Mode) -> CollabMode {
     }
 }
 
+/// What an agent sent: its type, its model frame and the compressed feature.
+type SentFeature = (u8, Pose2, tch::Tensor);
+
 /// Per-bag frame features of one runtime, encoded once per (agent, stamp).
 struct FrameCache<'a> {
     rt: &'a Runtime,
@@ -121,6 +124,7 @@ struct FrameCache<'a> {
     sweeps: HashMap<(usize, u64), Option<ModelSweep>>,
     frames: HashMap<(usize, u64), Option<FrameFeature>>,
     early: HashMap<(Vec<usize>, usize, u64), Option<FrameFeature>>,
+    features: HashMap<(usize, u64), Option<SentFeature>>,
 }
 
 impl<'a> FrameCache<'a> {
@@ -131,6 +135,7 @@ impl<'a> FrameCache<'a> {
             sweeps: HashMap::new(),
             frames: HashMap::new(),
             early: HashMap::new(),
+            features: HashMap::new(),
         }
     }
 
@@ -197,26 +202,34 @@ fn slot_stamps(t: u64, cfg: &ModelConfig) -> Vec<u64> {
         .collect()
 }
 
-/// The feature `agent` sends at `t` (None without a current sweep).
+/// The feature `agent` sends at `t` (None without a current sweep), computed once.
 fn agent_feature(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<Option<AgentFeature>> {
-    let stamps = slot_stamps(t, c.rt.cfg());
-    for &s in &stamps {
-        c.frame(agent, s)?;
+    if !c.features.contains_key(&(agent, t)) {
+        let stamps = slot_stamps(t, c.rt.cfg());
+        for &s in &stamps {
+            c.frame(agent, s)?;
+        }
+        let slots: Vec<Option<&FrameFeature>> = stamps
+            .iter()
+            .map(|s| c.frames[&(agent, *s)].as_ref())
+            .collect();
+        let value = match slots.last() {
+            Some(Some(current)) => Some((
+                agent_type(&c.bag.agents[agent]),
+                current.pose,
+                c.rt.agent_feature(&slots)?,
+            )),
+            _ => None,
+        };
+        c.features.insert((agent, t), value);
     }
-    let slots: Vec<Option<&FrameFeature>> = stamps
-        .iter()
-        .map(|s| c.frames[&(agent, *s)].as_ref())
-        .collect();
-    let Some(Some(current)) = slots.last() else {
-        return Ok(None);
-    };
-    let pose = current.pose;
-    let feature = c.rt.agent_feature(&slots)?;
-    Ok(Some(AgentFeature {
-        agent_type: agent_type(&c.bag.agents[agent]),
-        pose,
-        feature,
-    }))
+    Ok(c.features[&(agent, t)]
+        .as_ref()
+        .map(|(agent_type, pose, f)| AgentFeature {
+            agent_type: *agent_type,
+            pose: *pose,
+            feature: f.shallow_clone(),
+        }))
 }
 
 fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
@@ -373,25 +386,35 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    let mut evals: HashMap<(Mode, Method), Evaluator> = HashMap::new();
+    for bag in &bags {
+        let map = bag.map.as_ref().map(map_polylines);
+        let mut main_cache = FrameCache::new(&main, bag);
+        let mut fcooper_cache = fcooper.as_ref().map(|rt| FrameCache::new(rt, bag));
+        for &mode in &opts.modes {
+            if mode.participants(bag).is_none() {
+                continue;
+            }
+            for &method in &opts.methods {
+                pb.set_message(format!("{} {}", mode.label(), method.key()));
+                let cache = match (method, fcooper_cache.as_mut()) {
+                    (Method::FCooper, Some(c)) => c,
+                    _ => &mut main_cache,
+                };
+                let steps = run_method(method, cache, mode, map.as_deref(), &pb)?;
+                evals
+                    .entry((mode, method))
+                    .or_insert_with(|| Evaluator::new(EvalConfig::default()))
+                    .merge(&score_steps(bag, &steps, mode)?)?;
+            }
+        }
+    }
     let mut report = Report::new();
     for &mode in &opts.modes {
         for &method in &opts.methods {
-            pb.set_message(format!("{} {}", mode.label(), method.key()));
-            let mut eval = Evaluator::new(EvalConfig::default());
-            let rt = match method {
-                Method::FCooper => fcooper.as_ref().unwrap_or(&main),
-                _ => &main,
-            };
-            for bag in &bags {
-                if mode.participants(bag).is_none() {
-                    continue;
-                }
-                let map = bag.map.as_ref().map(map_polylines);
-                let mut cache = FrameCache::new(rt, bag);
-                let steps = run_method(method, &mut cache, mode, map.as_deref(), &pb)?;
-                eval.merge(&score_steps(bag, &steps, mode)?)?;
+            if let Some(e) = evals.get(&(mode, method)) {
+                report.insert(collab(mode), method.info(), e.metrics());
             }
-            report.insert(collab(mode), method.info(), eval.metrics());
         }
     }
     pb.finish_and_clear();

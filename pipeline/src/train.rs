@@ -723,6 +723,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         trainer.checkpoint(&vs, pos)?;
     }
 
+    let weights = opts.out_dir.join(format!("{}.safetensors", cfg.name));
+    if pos.stage > 4 {
+        // Everything done already (a resumed finished run): keep the outputs.
+        v2xpnp_models::weights::save(&vs, &weights)?;
+        let fpath = opts
+            .out_dir
+            .join(format!("{}_fcooper.safetensors", cfg.name));
+        return Ok(TrainSummary {
+            weights,
+            fcooper: fpath.is_file().then_some(fpath),
+            elapsed_secs: trainer.started.elapsed().as_secs_f64(),
+        });
+    }
+
     // Stage 2: cache the frozen features.
     let scenes = Scenes::open(&opts.bags)?;
     freeze(&vs, &["agent.pillars", "agent.backbone"]);
@@ -778,19 +792,18 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         };
         trainer.checkpoint(&vs, pos)?;
     }
-    let weights = opts.out_dir.join(format!("{}.safetensors", cfg.name));
     v2xpnp_models::weights::save(&vs, &weights)?;
 
     // Stage 4: F-Cooper from the same encoder.
     let mut fcooper = None;
+    let fpath = opts
+        .out_dir
+        .join(format!("{}_fcooper.safetensors", cfg.name));
     if opts.fcooper_iters > 0 {
         tch::manual_seed(opts.seed as i64 + 1);
         let mut fvs = nn::VarStore::new(device);
         let fnet = V2xpnp::new(&fvs, cfg, FusionMode::Max)?;
         fvs.copy(&vs)?;
-        let fpath = opts
-            .out_dir
-            .join(format!("{}_fcooper.safetensors", cfg.name));
         let start = if pos.stage == 4 { pos.iteration } else { 0 };
         if start > 0
             && opts

@@ -1,0 +1,165 @@
+//! `v2xpnp train` and `v2xpnp eval` end to end on the committed sample bag (a few
+//! iterations: this checks the plumbing, checkpoints, resume, the report's shape and
+//! the errors, not the accuracy; models/RESULTS.md has the accuracy).
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn run(args: &[&str]) -> anyhow::Result<String> {
+    let mut out = Vec::new();
+    let mut full = vec!["v2xpnp"];
+    full.extend_from_slice(args);
+    v2xpnp_cli::run_args(full, &mut out)?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+#[test]
+fn train_resume_and_eval_on_the_sample_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = repo().join("bags/sample_vc.mcap");
+    let bag = bag.to_str().unwrap();
+    let out_dir = dir.path().join("w");
+    let out_s = out_dir.to_str().unwrap();
+    let args = [
+        "train",
+        "--data",
+        bag,
+        "--out-dir",
+        out_s,
+        "--detect-iters",
+        "4",
+        "--fuse-iters",
+        "3",
+        "--fcooper-iters",
+        "2",
+        "--checkpoint-every",
+        "2",
+        "--quiet",
+        "--seed",
+        "3",
+    ];
+    let text = run(&args).unwrap();
+    assert!(text.contains("lite.safetensors"), "{text}");
+    let weights = out_dir.join("lite.safetensors");
+    let fcooper = out_dir.join("lite_fcooper.safetensors");
+    assert!(weights.is_file() && fcooper.is_file());
+    // One metrics line per iteration of every stage, all finite.
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 4 + 3 + 2);
+    assert!(lines
+        .iter()
+        .all(|l| l["loss"].as_f64().unwrap().is_finite()));
+    assert_eq!(lines[0]["stage"], "detect");
+    assert_eq!(lines[8]["stage"], "fcooper");
+
+    // Resuming a finished run changes nothing.
+    let before = std::fs::read(&weights).unwrap();
+    let mut resumed = args.to_vec();
+    resumed.push("--resume");
+    run(&resumed).unwrap();
+    assert_eq!(std::fs::read(&weights).unwrap(), before);
+
+    // A corrupt checkpoint position is an error naming the file.
+    std::fs::write(out_dir.join("checkpoint.json"), "{not json").unwrap();
+    let err = run(&resumed).unwrap_err();
+    assert!(format!("{err:#}").contains("checkpoint.json"), "{err:#}");
+
+    // Evaluation: the JSON has mode -> method -> the seven metrics.
+    let json = dir.path().join("eval.json");
+    let text = run(&[
+        "eval",
+        "--data",
+        bag,
+        "--mode",
+        "vc",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--fcooper-weights",
+        fcooper.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--quiet",
+    ])
+    .unwrap();
+    assert!(
+        text.contains("V2XPnP") && text.contains("No Fusion"),
+        "{text}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for method in ["no_fusion", "late", "early", "fcooper", "v2xpnp"] {
+        let m = &report["vc"][method];
+        for key in ["ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"] {
+            assert!(
+                m.get(key).is_some(),
+                "vc.{method}.{key} missing in {report}"
+            );
+        }
+    }
+}
+
+#[test]
+fn missing_or_mismatched_weights_are_errors_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = repo().join("bags/sample_vc.mcap");
+    let missing = dir.path().join("nope.safetensors");
+    let err = run(&[
+        "eval",
+        "--data",
+        bag.to_str().unwrap(),
+        "--methods",
+        "v2xpnp",
+        "--weights",
+        missing.to_str().unwrap(),
+        "--quiet",
+    ])
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("nope.safetensors"), "{err:#}");
+
+    // Weights of another config: the first mismatched tensor is named.
+    let paper = v2xpnp_models::ModelConfig::paper();
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let _net = v2xpnp_models::network::V2xpnp::new(
+        &vs,
+        &paper,
+        v2xpnp_models::network::FusionMode::Attention,
+    )
+    .unwrap();
+    let other = dir.path().join("paper.safetensors");
+    v2xpnp_models::weights::save(&vs, &other).unwrap();
+    let err = run(&[
+        "eval",
+        "--data",
+        bag.to_str().unwrap(),
+        "--methods",
+        "v2xpnp",
+        "--weights",
+        other.to_str().unwrap(),
+        "--quiet",
+    ])
+    .unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("paper.safetensors") && msg.contains("tensor `"),
+        "{msg}"
+    );
+
+    // A bag that does not exist.
+    let err = run(&["eval", "--data", "/nonexistent/x.mcap", "--quiet"]).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("/nonexistent/x.mcap"),
+        "{err:#}"
+    );
+}
