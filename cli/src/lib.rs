@@ -38,8 +38,8 @@ pub enum Command {
     /// Draw a bird's-eye view of one instant of a bag as a PNG (points, boxes, lanes,
     /// agents).
     Render(cmd::render::RenderArgs),
-    /// The demo: simulate the default 2-CAV + 2-RSU scenario (or take a bag), show
-    /// what it holds and draw it.
+    /// The demo: run the agent and fusion nodes on the sample bag (or BAG), record
+    /// their outputs, print the metrics against the ground truth and draw them.
     Demo(cmd::demo::DemoArgs),
     /// Publish a bag's messages with its timing and /clock (over iceoryx2 or DDS).
     Play(cmd::play::PlayArgs),
