@@ -125,6 +125,9 @@ struct FrameCache<'a> {
     frames: HashMap<(usize, u64), Option<FrameFeature>>,
     early: HashMap<(Vec<usize>, usize, u64), Option<FrameFeature>>,
     features: HashMap<(usize, u64), Option<SentFeature>>,
+    /// Bytes of the multi-step messages V2XPnP peers would send (every history
+    /// frame's backbone feature through the same 1x1 compression).
+    multi_step: LinkBytes,
 }
 
 impl<'a> FrameCache<'a> {
@@ -136,6 +139,7 @@ impl<'a> FrameCache<'a> {
             frames: HashMap::new(),
             early: HashMap::new(),
             features: HashMap::new(),
+            multi_step: LinkBytes::default(),
         }
     }
 
@@ -232,6 +236,79 @@ fn agent_feature(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<Option<
         }))
 }
 
+/// Bytes of one BevFeature message (CDR, F16 + LZ4 payload) carrying `feature`
+/// (`[frames, C / r, H, W]` or `[C / r, H, W]`), the way the agent node sends it.
+pub fn feature_message_bytes(feature: &tch::Tensor, frames: u32) -> Result<usize> {
+    use v2xpnp_msgs::feature::{encode, Codec, Dtype, Shape};
+    let values: Vec<f32> = Vec::<f32>::try_from(
+        feature
+            .to_device(Device::Cpu)
+            .to_kind(tch::Kind::Float)
+            .reshape([-1]),
+    )?;
+    let per_frame = values.len() / frames.max(1) as usize;
+    let size = feature.size();
+    let (h, w) = (size[size.len() - 2] as u32, size[size.len() - 1] as u32);
+    let shape = Shape {
+        frames,
+        channels: (per_frame / (h as usize * w as usize)) as u32,
+        height: h,
+        width: w,
+    };
+    let mut msg = v2xpnp_msgs::v2xpnp_msgs::BevFeature {
+        frame_stamps: vec![Default::default(); frames as usize],
+        ..Default::default()
+    };
+    encode(&mut msg, shape, &values, Dtype::F16, Codec::Lz4)?;
+    Ok(v2xpnp_msgs::cdr::encode(&msg)?.len())
+}
+
+/// Bytes of a box list as late fusion exchanges it: box (7), score and trajectory
+/// (`T_f` x 2) as f32 per object, plus a 64-byte header.
+fn boxes_bytes(n: usize, future_steps: usize) -> usize {
+    64 + n * 4 * (7 + 1 + 2 * future_steps)
+}
+
+/// Mean bytes one agent sends per step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LinkBytes {
+    /// Bytes summed over messages.
+    pub bytes: u64,
+    /// Messages (one per sending peer per step).
+    pub messages: u64,
+}
+
+impl LinkBytes {
+    fn add(&mut self, bytes: usize) {
+        self.bytes += bytes as u64;
+        self.messages += 1;
+    }
+
+    /// Mean bytes per message (0 without messages).
+    pub fn mean(&self) -> f64 {
+        if self.messages == 0 {
+            0.0
+        } else {
+            self.bytes as f64 / self.messages as f64
+        }
+    }
+}
+
+/// Bytes of the multi-step message of `agent` at `t`: each of its `T` frames'
+/// backbone feature compressed by the same 1x1 conv, sent together.
+fn multi_step_bytes(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<usize> {
+    let stamps = slot_stamps(t, c.rt.cfg());
+    let mut maps = Vec::new();
+    for s in &stamps {
+        c.frame(agent, *s)?;
+        if let Some(f) = &c.frames[&(agent, *s)] {
+            maps.push(tch::no_grad(|| c.rt.net.agent.compress(&f.bev))?);
+        }
+    }
+    let stacked = tch::Tensor::cat(&maps, 0);
+    feature_message_bytes(&stacked, maps.len() as u32)
+}
+
 fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
     let boxes: Vec<[f32; 7]> = dets.iter().map(|d| d.box7_in(ego)).collect();
     let scores: Vec<f32> = dets.iter().map(|d| d.score).collect();
@@ -249,6 +326,7 @@ fn run_method(
     mode: Mode,
     map: Option<&[MapPolyline]>,
     pb: &ProgressBar,
+    link: &mut LinkBytes,
 ) -> Result<Vec<ScoredStep>> {
     let bag = c.bag;
     let rt = c.rt;
@@ -285,6 +363,13 @@ fn run_method(
                 let mut feats = Vec::new();
                 for &a in &parts {
                     if let Some(f) = agent_feature(c, a, t)? {
+                        if a != ego {
+                            link.add(feature_message_bytes(&f.feature, 1)?);
+                            if method == Method::V2xpnp {
+                                let bytes = multi_step_bytes(c, a, t)?;
+                                c.multi_step.add(bytes);
+                            }
+                        }
                         feats.push(f);
                     } else if a == ego {
                         break;
@@ -299,7 +384,11 @@ fn run_method(
                 let mut dets = Vec::new();
                 for &a in &parts {
                     if let Some(f) = agent_feature(c, a, t)? {
-                        dets.extend(rt.fuse(&[f], map)?);
+                        let own = rt.fuse(&[f], map)?;
+                        if a != ego {
+                            link.add(boxes_bytes(own.len(), rt.cfg().head.future_steps));
+                        }
+                        dets.extend(own);
                     }
                 }
                 late_merge(rt, &ego_pose, dets)
@@ -308,6 +397,12 @@ fn run_method(
                 let stamps = slot_stamps(t, rt.cfg());
                 for &s in &stamps {
                     c.early_frame(&parts, s)?;
+                }
+                for &a in &parts[1..] {
+                    // The newest sweep of each peer (x, y, z, intensity as f32).
+                    if let Some(s) = c.sweep(a, t)? {
+                        link.add(16 * s.xyz_m.len());
+                    }
                 }
                 let slots: Vec<Option<&FrameFeature>> = stamps
                     .iter()
@@ -337,7 +432,7 @@ fn run_method(
 }
 
 /// Evaluates every method on every bag and mode.
-pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
+pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     if opts.bags.is_empty() {
         bail!("no bags to evaluate");
     }
@@ -387,6 +482,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut evals: HashMap<(Mode, Method), Evaluator> = HashMap::new();
+    let mut links: HashMap<(Mode, Method), LinkBytes> = HashMap::new();
+    let mut multi: HashMap<Mode, LinkBytes> = HashMap::new();
     for bag in &bags {
         let map = bag.map.as_ref().map(map_polylines);
         let mut main_cache = FrameCache::new(&main, bag);
@@ -401,7 +498,12 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
                     (Method::FCooper, Some(c)) => c,
                     _ => &mut main_cache,
                 };
-                let steps = run_method(method, cache, mode, map.as_deref(), &pb)?;
+                let link = links.entry((mode, method)).or_default();
+                let before = cache.multi_step;
+                let steps = run_method(method, cache, mode, map.as_deref(), &pb, link)?;
+                let m = multi.entry(mode).or_default();
+                m.bytes += cache.multi_step.bytes - before.bytes;
+                m.messages += cache.multi_step.messages - before.messages;
                 evals
                     .entry((mode, method))
                     .or_insert_with(|| Evaluator::new(EvalConfig::default()))
@@ -418,5 +520,46 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
         }
     }
     pb.finish_and_clear();
-    Ok(report)
+    let mut bytes = Vec::new();
+    for &mode in &opts.modes {
+        for &method in &opts.methods {
+            bytes.push((
+                mode,
+                method.key().to_string(),
+                links.get(&(mode, method)).copied().unwrap_or_default(),
+            ));
+        }
+        if let Some(m) = multi.get(&mode) {
+            bytes.push((mode, "v2xpnp (multi-step)".to_string(), *m));
+        }
+    }
+    Ok(Evaluation { report, bytes })
+}
+
+/// What `evaluate` measured.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// Metrics per mode and method.
+    pub report: Report,
+    /// Bytes per peer message per mode and method.
+    pub bytes: Vec<(Mode, String, LinkBytes)>,
+}
+
+impl Evaluation {
+    /// A Markdown table of the bytes each peer sends per step.
+    pub fn bytes_table(&self) -> String {
+        let mut out = String::from(
+            "| Mode | Method | bytes per peer per step | messages |\n|---|---|---:|---:|\n",
+        );
+        for (mode, method, b) in &self.bytes {
+            out.push_str(&format!(
+                "| {} | {} | {:.0} | {} |\n",
+                mode.label(),
+                method,
+                b.mean(),
+                b.messages
+            ));
+        }
+        out
+    }
 }

@@ -83,6 +83,9 @@ pub struct TrainOptions {
     pub checkpoint_every: usize,
     /// Continue from `out_dir/checkpoint.*`.
     pub resume: bool,
+    /// Start from these weights instead of a fresh initialisation (ignored when
+    /// resuming a checkpoint).
+    pub init: Option<PathBuf>,
     /// Hide the progress bar (tests).
     pub quiet: bool,
 }
@@ -644,6 +647,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         stage: 1,
         iteration: 0,
     };
+    let resumed = opts.resume && load_position(&opts.out_dir)?.is_some();
+    if let (Some(init), false) = (&opts.init, resumed) {
+        v2xpnp_models::weights::load(&mut vs, init)?;
+        tracing::info!("initialised from {}", init.display());
+    }
     if opts.resume {
         if let Some(p) = load_position(&opts.out_dir)? {
             v2xpnp_models::weights::load(&mut vs, &opts.out_dir.join("checkpoint.safetensors"))?;

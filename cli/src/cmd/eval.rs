@@ -126,10 +126,15 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         methods,
         quiet: args.quiet,
     };
-    let report = evaluate(&opts)?;
-    write!(out, "{}", report.to_table())?;
+    let evaluation = evaluate(&opts)?;
+    write!(out, "{}", evaluation.report.to_table())?;
+    writeln!(
+        out,
+        "\nWhat one peer sends per step:\n\n{}",
+        evaluation.bytes_table()
+    )?;
     if let Some(path) = &args.json {
-        std::fs::write(path, report.to_json_pretty()?)
+        std::fs::write(path, evaluation.report.to_json_pretty()?)
             .with_context(|| format!("writing {}", path.display()))?;
         writeln!(out, "wrote {}", path.display())?;
     }

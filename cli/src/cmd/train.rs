@@ -60,6 +60,9 @@ pub struct TrainArgs {
     /// Continue from OUT_DIR/checkpoint.json.
     #[arg(long)]
     pub resume: bool,
+    /// Start from these weights (a previous run's) instead of a fresh initialisation.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Torch CPU threads (0: torch's default).
     #[arg(long, default_value_t = 0)]
     pub threads: i32,
@@ -103,6 +106,7 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
         detect_pred_scale: 0.2,
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
+        init: args.init,
         quiet: args.quiet,
     };
     let summary = train(&opts).context("training")?;
