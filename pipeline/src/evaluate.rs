@@ -29,7 +29,7 @@ use v2xpnp_models::runtime::{AgentFeature, Detection, FrameFeature, Pose2, Runti
 use v2xpnp_models::ModelConfig;
 
 use crate::scene::{agent_type, map_polylines, Mode, ModelSweep};
-use crate::scoring::{score_steps, ScoredStep};
+use crate::scoring::{score_steps_with, ScoredStep};
 
 /// The methods of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -101,6 +101,8 @@ pub struct EvalOptions {
     pub modes: Vec<Mode>,
     /// Methods.
     pub methods: Vec<Method>,
+    /// Metric settings (EPA's score threshold among them).
+    pub eval_config: EvalConfig,
     /// Hide the progress bar.
     pub quiet: bool,
 }
@@ -506,8 +508,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                 m.messages += cache.multi_step.messages - before.messages;
                 evals
                     .entry((mode, method))
-                    .or_insert_with(|| Evaluator::new(EvalConfig::default()))
-                    .merge(&score_steps(bag, &steps, mode)?)?;
+                    .or_insert_with(|| Evaluator::new(opts.eval_config.clone()))
+                    .merge(&score_steps_with(bag, &steps, mode, &opts.eval_config)?)?;
             }
         }
     }

@@ -78,8 +78,19 @@ pub fn eval_detections(dets: &[Detection]) -> Vec<EvalDetection> {
         .collect()
 }
 
-/// Adds every step to a fresh evaluator.
+/// Adds every step to a fresh evaluator with the default settings (EPA counts
+/// detections scoring above 0.6, as VAD's code).
 pub fn score_steps(bag: &ScenarioBag, steps: &[ScoredStep], mode: Mode) -> Result<Evaluator> {
+    score_steps_with(bag, steps, mode, &EvalConfig::default())
+}
+
+/// Adds every step to a fresh evaluator with `config`.
+pub fn score_steps_with(
+    bag: &ScenarioBag,
+    steps: &[ScoredStep],
+    mode: Mode,
+    config: &EvalConfig,
+) -> Result<Evaluator> {
     let (ego, participants) = mode
         .participants(bag)
         .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
@@ -88,7 +99,7 @@ pub fn score_steps(bag: &ScenarioBag, steps: &[ScoredStep], mode: Mode) -> Resul
         .map(|&i| bag.agents[i].name.as_str())
         .collect();
     let cfg = SampleConfig::default();
-    let mut eval = Evaluator::new(EvalConfig::default());
+    let mut eval = Evaluator::new(config.clone());
     let range = EvalRange::default();
     for s in steps {
         let objects = bag.objects_at(s.stamp_ns, &cfg);

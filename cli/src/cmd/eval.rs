@@ -75,6 +75,9 @@ pub struct EvalArgs {
     /// `cpu`, `cuda` or `cuda:N`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// EPA counts detections scoring above this (VAD's and ViP3D's code: 0.6).
+    #[arg(long, default_value_t = 0.6)]
+    pub epa_score_threshold: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -124,6 +127,11 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         bags: args.data,
         modes,
         methods,
+        eval_config: {
+            let mut c = v2xpnp_eval::EvalConfig::default();
+            c.epa.score_threshold = args.epa_score_threshold;
+            c
+        },
         quiet: args.quiet,
     };
     let evaluation = evaluate(&opts)?;
