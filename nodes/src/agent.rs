@@ -47,7 +47,7 @@ use crate::convert::{iso_of_pose, iso_of_transform, pose_of_iso, pose_of_pose2};
 use crate::drops::Drops;
 use crate::node::{agent_type_code, drain, Result};
 use crate::params::{AgentNodeParams, CloudQos, NodeConfig};
-use crate::transport::{Transport, TransportExt, TypedPublisher, TypedSubscriber};
+use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
 
 /// Odometry farther than this from a cloud's stamp is not used for it (ns).
 pub const ODOMETRY_TOLERANCE_NS: i64 = 100_000_000;
@@ -228,12 +228,16 @@ impl<'r> AgentNode<'r> {
         match self.clouds.recv_timeout(timeout) {
             Ok(Some(c)) => clouds.push(c),
             Ok(None) => {}
-            Err(e) => drops.drop("malformed_cloud", e),
+            Err(e @ TransportError::Decode { .. }) => drops.drop("malformed_cloud", e),
+            Err(e) => drops.drop("transport", e),
         }
         drain(
             &mut self.clouds,
             |c| clouds.push(c),
-            |e| drops.drop("malformed_cloud", e),
+            |e| match e {
+                TransportError::Decode { .. } => drops.drop("malformed_cloud", e),
+                _ => drops.drop("transport", e),
+            },
         );
         self.drain_side_inputs();
         for c in clouds {

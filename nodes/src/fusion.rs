@@ -4,9 +4,10 @@
 //! - **Inputs**: `features_topic` (every agent's `BevFeature`, the ego's own among
 //!   them: the one whose `agent_id` is this node's), `states_topic` (`AgentState`s),
 //!   `map_topic` (`VectorMap`, transient-local).
-//! - **When it fuses**: the ego's own feature at stamp `t` opens a step. The step is
-//!   fused as soon as every peer that is expected for `t` has a feature at `t` or
-//!   later (within [`STEP_MATCH_NS`]); a peer is expected when its last `AgentState`
+//! - **When it fuses**: the ego's own feature at stamp `t` opens a step. The first
+//!   step after the start (or a reset) waits for the ego's next feature or
+//!   [`PEER_WAIT`], since the peers are not known yet. Later steps are fused as
+//!   soon as every peer that is expected for `t` has a feature at `t` or later (within [`STEP_MATCH_NS`]); a peer is expected when its last `AgentState`
 //!   is at `t` or later, or its newest feature is from the previous `max_delay_secs`.
 //!   Otherwise it fuses with what it has when the ego's next feature arrives or after
 //!   [`PEER_WAIT`] of wall time (not sim time: a replay at any rate, or one whose
@@ -44,7 +45,7 @@ use crate::convert::{markers, pose2_of_pose, predicted_objects};
 use crate::drops::Drops;
 use crate::node::{drain, Result};
 use crate::params::{AgentType, FusionNodeParams, NodeConfig};
-use crate::transport::{Transport, TransportExt, TypedPublisher, TypedSubscriber};
+use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
 
 /// Features of different agents this close in time belong to the same step (ns).
 pub const STEP_MATCH_NS: i64 = 100_000_000;
@@ -132,6 +133,8 @@ pub struct FusionNode<'r> {
     drops: Drops,
     stats: FusionStats,
     last: Option<FusionReport>,
+    tally: BTreeMap<(String, &'static str), u64>,
+    warm: bool,
 }
 
 fn agent_type_of(code: u8) -> Option<AgentType> {
@@ -179,6 +182,8 @@ impl<'r> FusionNode<'r> {
             drops: Drops::new(name),
             stats: FusionStats::default(),
             last: None,
+            tally: BTreeMap::new(),
+            warm: false,
         })
     }
 
@@ -195,6 +200,16 @@ impl<'r> FusionNode<'r> {
     /// The last step's report.
     pub fn last_report(&self) -> Option<&FusionReport> {
         self.last.as_ref()
+    }
+
+    /// Per peer and outcome (`fused` or a drop reason), how many steps:
+    /// `cav2 out_of_range=6, rsu1 fused=5, ...`.
+    pub fn peer_summary(&self) -> String {
+        self.tally
+            .iter()
+            .map(|((id, what), n)| format!("{id} {what}={n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     /// Whether the vector map has arrived.
@@ -216,12 +231,16 @@ impl<'r> FusionNode<'r> {
         match self.features.recv_timeout(timeout) {
             Ok(Some(m)) => got.push(m),
             Ok(None) => {}
-            Err(e) => drops.drop("bad_feature", e),
+            Err(e @ TransportError::Decode { .. }) => drops.drop("bad_feature", e),
+            Err(e) => drops.drop("transport", e),
         }
         drain(
             &mut self.features,
             |m| got.push(m),
-            |e| drops.drop("bad_feature", e),
+            |e| match e {
+                TransportError::Decode { .. } => drops.drop("bad_feature", e),
+                _ => drops.drop("transport", e),
+            },
         );
         // States are published before features: take the ones that came with these.
         self.drain_side_inputs();
@@ -282,6 +301,7 @@ impl<'r> FusionNode<'r> {
         self.peer_states.clear();
         self.pending = None;
         self.last_ego_ns = None;
+        self.warm = false;
     }
 
     fn drain_side_inputs(&mut self) {
@@ -407,6 +427,10 @@ impl<'r> FusionNode<'r> {
         let t = ego.msg.header.stamp.as_nanos();
         if since.elapsed() >= PEER_WAIT {
             return true;
+        }
+        if !self.warm {
+            // The first step after the start: which peers exist is not known yet.
+            return false;
         }
         let max_delay = self.max_delay_ns();
         let mut ids: Vec<&String> = self.peers.keys().chain(self.peer_states.keys()).collect();
@@ -608,6 +632,13 @@ impl<'r> FusionNode<'r> {
         }
         report.fused.sort();
         report.dropped.sort();
+        self.warm = true;
+        for id in &report.fused {
+            *self.tally.entry((id.clone(), "fused")).or_insert(0) += 1;
+        }
+        for (id, reason) in &report.dropped {
+            *self.tally.entry((id.clone(), reason)).or_insert(0) += 1;
+        }
         let t1 = Instant::now();
         let detections: Vec<Detection> = match self.runtime.fuse(&agents, self.map.as_deref()) {
             Ok(d) => d,

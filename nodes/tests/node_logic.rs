@@ -269,7 +269,14 @@ impl<'r> World<'r> {
                 a.spin_once(Duration::ZERO).unwrap();
             }
         }
-        self.fusion.spin_once(Duration::ZERO).unwrap()
+        let n = self.fusion.spin_once(Duration::ZERO).unwrap();
+        if k == 0 {
+            // The first step waits for peers it does not know yet (until the ego's
+            // next feature or PEER_WAIT): flush it.
+            assert_eq!(n, 0, "the first step waits");
+            return self.fusion.flush();
+        }
+        n
     }
 
     fn all<T: v2xpnp_msgs::RosMessage>(sub: &mut TypedSubscriber<T>) -> Vec<T> {

@@ -46,6 +46,7 @@ fn run() -> Result<(), NodeError> {
     let mut node = FusionNode::new(&cfg.fqn(), p, &runtime, &*t, clock)?;
     node.run(&stop)?;
     let s = node.stats();
+    tracing::info!("{}: peers per step: {}", cfg.fqn(), node.peer_summary());
     tracing::info!(
         "{}: stopped after {} features, {} steps, {} peer features fused; dropped: {}",
         cfg.fqn(),
