@@ -50,7 +50,9 @@ launch:
     - executable:
         if: $(var play)
         name: play
-        cmd: v2xpnp play $(var bag) --rate $(var rate) --transport $(var transport)
+        # --reliable: the agents subscribe reliably (points_qos: reliable), and over DDS
+        # a reliable reader does not match the best-effort sensor QoS the bag recorded.
+        cmd: v2xpnp play $(var bag) --rate $(var rate) --transport $(var transport) --reliable
         output: screen
         # The end of the bag ends the launch.
         on_exit: shutdown

@@ -224,7 +224,8 @@ fn check_mode(mode: &str, args: &[(&str, &str)], transport: Transport) -> TestRe
             "--rate",
             "1.0",
             "--transport",
-            t
+            t,
+            "--reliable"
         ]
     );
     assert!(bag.is_file(), "the default bag exists");
