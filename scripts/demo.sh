@@ -6,5 +6,5 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
 bash scripts/setup.sh
-cargo build --release -p v2xpnp-cli --bin v2xpnp
+cargo build --release -p v2xpnp-cli -p v2xpnp-nodes --bins
 exec "$root/target/release/v2xpnp" demo "$@"
