@@ -1,0 +1,548 @@
+#!/usr/bin/env python3
+"""An independent DDS peer of the nodes: Eclipse Cyclone DDS (PyPI `cyclonedds` 11.0.1).
+
+Usage: dds_peer.py OUT.json [--agent cav1] [--ego cav1] [--clouds 31]
+
+Run by tests/tests/dds_peer.rs inside the private network namespace of
+`v2xpnp_nodes::netns::isolate` (it refuses to run where /proc/self/net/dev lists any
+interface but lo), with ROS_DOMAIN_ID as the nodes'. Cyclone DDS is told to use lo
+only (CYCLONEDDS_URI below); nothing here addresses anything but loopback.
+
+Every type is an IDL struct written here from the ROS 2 / Autoware 1.12 definitions
+(DDS type names `pkg::msg::dds_::Type_`, topics `rt/<ros topic>`, XCDR1 data
+representation as ROS 2's rmw_cyclonedds uses). No code of the project is used.
+
+1. Publishes `/tf_static` (`<agent>/base_link -> <agent>/lidar`; reliable,
+   transient local, keep last 1), then at 10 Hz of wall time `<agent>` odometry
+   (`/<agent>/localization/odometry`, reliable keep last 10) and a synthetic
+   PointCloud2 (`/<agent>/lidar/points`, x y z intensity float32, reliable keep last 5
+   as the agent node's `points_qos: reliable` reader), stamps 1700000000.0 s + k * 0.1 s.
+   It first waits until the agent's readers and the nodes' writers are matched, and
+   after each step cloud (stamp on the 2 Hz grid) until the agent's AgentState for
+   it arrives (flow control, so that the result does not depend on the machine's
+   speed).
+2. Receives `/v2x/agent_states` (v2xpnp_msgs/AgentState) and
+   `/<ego>/perception/objects` (autoware_perception_msgs/PredictedObjects) and
+   checks what it decodes: frame_id `map`, objects with a classification, a
+   predicted path, positive dimensions, finite poses.
+
+Writes OUT.json: {"cloud_stamps_ns": [...], "states": [{"stamp_ns", "agent_id",
+"frame_id"}], "objects": [{"stamp_ns", "frame_id", "count", "labels", "path_lengths",
+"problems"}], "problems": [...]}. Exit 0 when it ran (the test judges the content),
+2 on bad usage or outside a private namespace, 3 when the peers never matched.
+"""
+
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+# Cyclone DDS on loopback only (the namespace has nothing else; say so anyway).
+os.environ["CYCLONEDDS_URI"] = (
+    "<CycloneDDS><Domain id='any'><General><Interfaces>"
+    "<NetworkInterface name='lo' multicast='true'/>"
+    "</Interfaces></General></Domain></CycloneDDS>"
+)
+
+from cyclonedds.core import Policy, Qos  # noqa: E402
+from cyclonedds.domain import DomainParticipant  # noqa: E402
+from cyclonedds.idl import IdlStruct  # noqa: E402
+from cyclonedds.idl.types import (  # noqa: E402
+    array,
+    float32,
+    float64,
+    int32,
+    sequence,
+    uint8,
+    uint32,
+)
+from cyclonedds.pub import DataWriter  # noqa: E402
+from cyclonedds.sub import DataReader  # noqa: E402
+from cyclonedds.topic import Topic  # noqa: E402
+
+
+def dds(pkg: str, name: str) -> str:
+    return f"{pkg}::msg::dds_::{name}_"
+
+
+# --- builtin_interfaces, std_msgs, geometry_msgs ------------------------------------
+@dataclass
+class Time(IdlStruct, typename=dds("builtin_interfaces", "Time")):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclass
+class Duration(IdlStruct, typename=dds("builtin_interfaces", "Duration")):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclass
+class Header(IdlStruct, typename=dds("std_msgs", "Header")):
+    stamp: Time
+    frame_id: str
+
+
+@dataclass
+class Point(IdlStruct, typename=dds("geometry_msgs", "Point")):
+    x: float64
+    y: float64
+    z: float64
+
+
+@dataclass
+class Point32(IdlStruct, typename=dds("geometry_msgs", "Point32")):
+    x: float32
+    y: float32
+    z: float32
+
+
+@dataclass
+class Vector3(IdlStruct, typename=dds("geometry_msgs", "Vector3")):
+    x: float64
+    y: float64
+    z: float64
+
+
+@dataclass
+class Quaternion(IdlStruct, typename=dds("geometry_msgs", "Quaternion")):
+    x: float64
+    y: float64
+    z: float64
+    w: float64
+
+
+@dataclass
+class Pose(IdlStruct, typename=dds("geometry_msgs", "Pose")):
+    position: Point
+    orientation: Quaternion
+
+
+@dataclass
+class PoseWithCovariance(IdlStruct, typename=dds("geometry_msgs", "PoseWithCovariance")):
+    pose: Pose
+    covariance: array[float64, 36]
+
+
+@dataclass
+class Twist(IdlStruct, typename=dds("geometry_msgs", "Twist")):
+    linear: Vector3
+    angular: Vector3
+
+
+@dataclass
+class TwistWithCovariance(IdlStruct, typename=dds("geometry_msgs", "TwistWithCovariance")):
+    twist: Twist
+    covariance: array[float64, 36]
+
+
+@dataclass
+class Accel(IdlStruct, typename=dds("geometry_msgs", "Accel")):
+    linear: Vector3
+    angular: Vector3
+
+
+@dataclass
+class AccelWithCovariance(IdlStruct, typename=dds("geometry_msgs", "AccelWithCovariance")):
+    accel: Accel
+    covariance: array[float64, 36]
+
+
+@dataclass
+class Transform(IdlStruct, typename=dds("geometry_msgs", "Transform")):
+    translation: Vector3
+    rotation: Quaternion
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename=dds("geometry_msgs", "TransformStamped")):
+    header: Header
+    child_frame_id: str
+    transform: Transform
+
+
+@dataclass
+class Polygon(IdlStruct, typename=dds("geometry_msgs", "Polygon")):
+    points: sequence[Point32]
+
+
+# --- sensor_msgs, nav_msgs, tf2_msgs -------------------------------------------------
+@dataclass
+class PointField(IdlStruct, typename=dds("sensor_msgs", "PointField")):
+    name: str
+    offset: uint32
+    datatype: uint8
+    count: uint32
+
+
+@dataclass
+class PointCloud2(IdlStruct, typename=dds("sensor_msgs", "PointCloud2")):
+    header: Header
+    height: uint32
+    width: uint32
+    fields: sequence[PointField]
+    is_bigendian: bool
+    point_step: uint32
+    row_step: uint32
+    data: sequence[uint8]
+    is_dense: bool
+
+
+@dataclass
+class Odometry(IdlStruct, typename=dds("nav_msgs", "Odometry")):
+    header: Header
+    child_frame_id: str
+    pose: PoseWithCovariance
+    twist: TwistWithCovariance
+
+
+@dataclass
+class TFMessage(IdlStruct, typename=dds("tf2_msgs", "TFMessage")):
+    transforms: sequence[TransformStamped]
+
+
+# --- unique_identifier_msgs, autoware_perception_msgs (1.12), v2xpnp_msgs ------------
+@dataclass
+class UUID(IdlStruct, typename=dds("unique_identifier_msgs", "UUID")):
+    uuid: array[uint8, 16]
+
+
+@dataclass
+class ObjectClassification(
+    IdlStruct, typename=dds("autoware_perception_msgs", "ObjectClassification")
+):
+    label: uint8
+    probability: float32
+
+
+@dataclass
+class PredictedPath(IdlStruct, typename=dds("autoware_perception_msgs", "PredictedPath")):
+    path: sequence[Pose]
+    time_step: Duration
+    confidence: float32
+
+
+@dataclass
+class PredictedObjectKinematics(
+    IdlStruct, typename=dds("autoware_perception_msgs", "PredictedObjectKinematics")
+):
+    initial_pose_with_covariance: PoseWithCovariance
+    initial_twist_with_covariance: TwistWithCovariance
+    initial_acceleration_with_covariance: AccelWithCovariance
+    predicted_paths: sequence[PredictedPath]
+
+
+@dataclass
+class Shape(IdlStruct, typename=dds("autoware_perception_msgs", "Shape")):
+    type: uint8
+    footprint: Polygon
+    dimensions: Vector3
+
+
+@dataclass
+class PredictedObject(IdlStruct, typename=dds("autoware_perception_msgs", "PredictedObject")):
+    object_id: UUID
+    existence_probability: float32
+    classification: sequence[ObjectClassification]
+    kinematics: PredictedObjectKinematics
+    shape: Shape
+
+
+@dataclass
+class PredictedObjects(IdlStruct, typename=dds("autoware_perception_msgs", "PredictedObjects")):
+    header: Header
+    objects: sequence[PredictedObject]
+
+
+@dataclass
+class AgentState(IdlStruct, typename=dds("v2xpnp_msgs", "AgentState")):
+    header: Header
+    agent_id: str
+    agent_index: int32
+    agent_type: uint8
+    pose: Pose
+    twist: Twist
+
+
+# --- helpers ------------------------------------------------------------------------
+T0_NS = 1_700_000_000 * 1_000_000_000
+PERIOD_NS = 100_000_000
+STEP_NS = 500_000_000
+LIDAR_HEIGHT_M = 1.9
+SPEED_MPS = 5.0
+
+XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
+
+
+def qos_reliable(depth: int) -> Qos:
+    return Qos(
+        Policy.Reliability.Reliable(max_blocking_time=1_000_000_000),
+        Policy.Durability.Volatile,
+        Policy.History.KeepLast(depth),
+        XCDR1,
+    )
+
+
+def qos_transient_local() -> Qos:
+    return Qos(
+        Policy.Reliability.Reliable(max_blocking_time=1_000_000_000),
+        Policy.Durability.TransientLocal,
+        Policy.History.KeepLast(1),
+        XCDR1,
+    )
+
+
+def time_of(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_of(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def identity() -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def only_loopback() -> bool:
+    with open("/proc/self/net/dev", encoding="ascii") as f:
+        names = [line.split(":", 1)[0].strip() for line in f.readlines()[2:] if ":" in line]
+    return names == ["lo"]
+
+
+def synthetic_cloud(agent: str, stamp_ns: int, k: int) -> PointCloud2:
+    """A ground disc and two box-shaped cars, in `<agent>/lidar` (x y z intensity)."""
+    rng = np.random.default_rng(k)
+    r = np.sqrt(rng.uniform(4.0, 40.0**2, 12_000))
+    a = rng.uniform(-math.pi, math.pi, r.size)
+    ground = np.stack([r * np.cos(a), r * np.sin(a), np.full(r.size, -LIDAR_HEIGHT_M)], 1)
+    boxes = []
+    for cx, cy in ((12.0, 0.0), (20.0, -4.0)):
+        n = 1_500
+        box = np.stack(
+            [
+                rng.uniform(cx - 2.0, cx + 2.0, n),
+                rng.uniform(cy - 0.9, cy + 0.9, n),
+                rng.uniform(-LIDAR_HEIGHT_M, -LIDAR_HEIGHT_M + 1.5, n),
+            ],
+            1,
+        )
+        boxes.append(box)
+    xyz = np.concatenate([ground, *boxes]).astype(np.float32)
+    pts = np.concatenate([xyz, rng.uniform(0, 1, (xyz.shape[0], 1)).astype(np.float32)], 1)
+    data = pts.astype("<f4").tobytes()
+    fields = [
+        PointField(name=n, offset=4 * i, datatype=7, count=1)  # FLOAT32
+        for i, n in enumerate(("x", "y", "z", "intensity"))
+    ]
+    return PointCloud2(
+        header=Header(stamp=time_of(stamp_ns), frame_id=f"{agent}/lidar"),
+        height=1,
+        width=pts.shape[0],
+        fields=fields,
+        is_bigendian=False,
+        point_step=16,
+        row_step=16 * pts.shape[0],
+        data=data,
+        is_dense=True,
+    )
+
+
+def odometry(agent: str, stamp_ns: int) -> Odometry:
+    t = (stamp_ns - T0_NS) * 1e-9
+    zeros = [0.0] * 36
+    return Odometry(
+        header=Header(stamp=time_of(stamp_ns), frame_id="map"),
+        child_frame_id=f"{agent}/base_link",
+        pose=PoseWithCovariance(
+            pose=Pose(position=Point(x=100.0 + SPEED_MPS * t, y=50.0, z=0.0), orientation=identity()),
+            covariance=zeros,
+        ),
+        twist=TwistWithCovariance(
+            twist=Twist(linear=Vector3(x=SPEED_MPS, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0)),
+            covariance=zeros,
+        ),
+    )
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def check_objects(msg: PredictedObjects) -> list[str]:
+    problems = []
+    if msg.header.frame_id != "map":
+        problems.append(f"frame_id {msg.header.frame_id!r}, not 'map'")
+    for i, o in enumerate(msg.objects):
+        where = f"object {i}"
+        if len(o.object_id.uuid) != 16:
+            problems.append(f"{where}: uuid of {len(o.object_id.uuid)} bytes")
+        if not 0.0 < o.existence_probability <= 1.0:
+            problems.append(f"{where}: existence_probability {o.existence_probability}")
+        if not o.classification or not 0 <= o.classification[0].label <= 11:
+            problems.append(f"{where}: classification {o.classification}")
+        p = o.kinematics.initial_pose_with_covariance.pose
+        if not finite(p.position.x, p.position.y, p.position.z, p.orientation.w):
+            problems.append(f"{where}: non-finite pose")
+        if not o.kinematics.predicted_paths or not o.kinematics.predicted_paths[0].path:
+            problems.append(f"{where}: no predicted path")
+        d = o.shape.dimensions
+        if o.shape.type != 0 or not (d.x > 0 and d.y > 0 and d.z > 0):
+            problems.append(f"{where}: shape type {o.shape.type} dimensions {d}")
+    return problems
+
+
+def wait_matched(what: str, count, want: int, deadline: float) -> bool:
+    while count() < want:
+        if time.monotonic() > deadline:
+            print(f"dds_peer: {what}: {count()} of {want} matched", file=sys.stderr)
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--agent", default="cav1")
+    ap.add_argument("--ego", default="cav1")
+    ap.add_argument("--clouds", type=int, default=31)
+    args = ap.parse_args()
+    if not only_loopback():
+        print("dds_peer: refusing to open a DDS participant: this network namespace has "
+              "interfaces besides lo (run it through v2xpnp_nodes::netns::isolate)",
+              file=sys.stderr)
+        return 2
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "0") or "0")
+    agent, ego = args.agent, args.ego
+    dp = DomainParticipant(domain)
+
+    tf_topic = Topic(dp, "rt/tf_static", TFMessage)
+    odom_topic = Topic(dp, f"rt/{agent}/localization/odometry", Odometry)
+    cloud_topic = Topic(dp, f"rt/{agent}/lidar/points", PointCloud2)
+    states_topic = Topic(dp, "rt/v2x/agent_states", AgentState)
+    objects_topic = Topic(dp, f"rt/{ego}/perception/objects", PredictedObjects)
+
+    tf_writer = DataWriter(dp, tf_topic, qos=qos_transient_local())
+    odom_writer = DataWriter(dp, odom_topic, qos=qos_reliable(10))
+    cloud_writer = DataWriter(dp, cloud_topic, qos=qos_reliable(5))
+    states_reader = DataReader(dp, states_topic, qos=qos_reliable(100))
+    objects_reader = DataReader(dp, objects_topic, qos=qos_reliable(100))
+
+    tf_writer.write(
+        TFMessage(
+            transforms=[
+                TransformStamped(
+                    header=Header(stamp=time_of(T0_NS), frame_id=f"{agent}/base_link"),
+                    child_frame_id=f"{agent}/lidar",
+                    transform=Transform(
+                        translation=Vector3(x=0.0, y=0.0, z=LIDAR_HEIGHT_M),
+                        rotation=identity(),
+                    ),
+                )
+            ]
+        )
+    )
+
+    # Discovery: the agent's readers, the agent's state writer and the fusion node's
+    # objects writer (the fusion node and the agent then match each other too).
+    deadline = time.monotonic() + 60.0
+    for what, count in [
+        ("the agent's /tf_static reader", lambda: len(tf_writer.get_matched_subscriptions())),
+        ("the agent's odometry reader", lambda: len(odom_writer.get_matched_subscriptions())),
+        ("the agent's cloud reader", lambda: len(cloud_writer.get_matched_subscriptions())),
+        ("the agent's state writer", lambda: len(states_reader.get_matched_publications())),
+        ("the fusion node's objects writer", lambda: len(objects_reader.get_matched_publications())),
+    ]:
+        if not wait_matched(what, count, 1, deadline):
+            return 3
+    print("dds_peer: every endpoint matched", file=sys.stderr)
+    # The nodes discover each other about when they discover us: give them a moment,
+    # and the agent its /tf_static sample.
+    time.sleep(1.5)
+
+    states: list[dict] = []
+    objects: list[dict] = []
+    problems: list[str] = []
+
+    def take_all() -> None:
+        for s in states_reader.take(N=100):
+            if isinstance(s, AgentState):
+                states.append({
+                    "stamp_ns": ns_of(s.header.stamp),
+                    "agent_id": s.agent_id,
+                    "frame_id": s.header.frame_id,
+                })
+        for m in objects_reader.take(N=100):
+            if not isinstance(m, PredictedObjects):
+                continue
+            p = check_objects(m)
+            problems.extend(f"objects at {ns_of(m.header.stamp)} ns: {q}" for q in p)
+            objects.append({
+                "stamp_ns": ns_of(m.header.stamp),
+                "frame_id": m.header.frame_id,
+                "count": len(m.objects),
+                "labels": [o.classification[0].label for o in m.objects if o.classification],
+                "path_lengths": [len(o.kinematics.predicted_paths[0].path)
+                                 for o in m.objects if o.kinematics.predicted_paths],
+                "problems": p,
+            })
+
+    stamps = []
+    start = time.monotonic()
+    for k in range(args.clouds):
+        at = start + k * PERIOD_NS * 1e-9
+        while time.monotonic() < at:
+            take_all()
+            time.sleep(min(0.01, max(0.0, at - time.monotonic())))
+        stamp = T0_NS + k * PERIOD_NS
+        odom_writer.write(odometry(agent, stamp))
+        cloud_writer.write(synthetic_cloud(agent, stamp, k))
+        stamps.append(stamp)
+        if (stamp - T0_NS) % STEP_NS == 0 and k + 1 < args.clouds:
+            # Flow control instead of timing: the next clouds wait until the agent
+            # has stepped on this one (its AgentState), so that a slow machine does
+            # not make the agent's keep-last-5 queue drop a step cloud.
+            wait_until = time.monotonic() + 30.0
+            while stamp not in {s["stamp_ns"] for s in states}:
+                if time.monotonic() > wait_until:
+                    problems.append(f"no AgentState for the step cloud at {stamp} ns")
+                    break
+                take_all()
+                time.sleep(0.01)
+            start = time.monotonic() - k * PERIOD_NS * 1e-9
+    # One more odometry after the last cloud (the agent waits for one at or after a
+    # step cloud's stamp, or for the next cloud), then the outputs of the last steps.
+    odom_writer.write(odometry(agent, T0_NS + args.clouds * PERIOD_NS))
+    steps = {s for s in stamps if (s - T0_NS) % STEP_NS == 0}
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        take_all()
+        got = {o["stamp_ns"] for o in objects}
+        if steps <= got and steps <= {s["stamp_ns"] for s in states}:
+            break
+        time.sleep(0.05)
+    time.sleep(0.5)
+    take_all()
+    with open(args.out, "w", encoding="utf-8") as f:
+        json.dump({
+            "cloud_stamps_ns": stamps,
+            "states": states,
+            "objects": objects,
+            "problems": problems,
+        }, f, indent=1)
+    print(f"dds_peer: published {len(stamps)} clouds; received {len(states)} states, "
+          f"{len(objects)} PredictedObjects ({sum(o['count'] for o in objects)} objects)",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

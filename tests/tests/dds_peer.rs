@@ -1,0 +1,314 @@
+//! An independent DDS peer talks to the real node processes: Eclipse Cyclone DDS
+//! (`tests/python/dds_peer.py`, PyPI `cyclonedds` 11.0.1 from the test tools' venv,
+//! with IDL types of its own) and the `agent_node` + `fusion_node` of cav1 over DDS
+//! (ros2-client over RustDDS), all inside one private network namespace
+//! (`v2xpnp_nodes::netns::isolate`; Cyclone DDS is also told to use `lo` only), on a
+//! domain of their own (`ROS_DOMAIN_ID` for every process).
+//!
+//! - Python -> agent: `/tf_static`, cav1's odometry and 31 synthetic PointCloud2 at
+//!   stamps 1700000000.0 s + k * 0.1 s (written by Cyclone DDS, XCDR1). The agent
+//!   node must step on exactly the 2 Hz grid clouds: this process (a RustDDS
+//!   subscriber) and Python both see an `AgentState`, and this process a
+//!   `BevFeature`, per step, stamped with the Python cloud's stamp.
+//! - fusion -> Python: `/cav1/perception/objects` (autoware PredictedObjects)
+//!   decoded by Cyclone DDS with Python's IDL types: one per step, frame `map`,
+//!   well-formed objects, and the same stamps and object counts as this process
+//!   received over RustDDS.
+//!
+//! No timed assertion: the Python peer waits for the agent's state after each step
+//! cloud (flow control), and every wait has a generous deadline that fails the test
+//! only when nothing arrives.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
+use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
+use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
+use v2xpnp_nodes::transport::TransportExt;
+use v2xpnp_rosbag::Qos;
+use v2xpnp_tests::python;
+
+/// A domain of their own (any id works inside the namespace; not the default 0).
+const DOMAIN: &str = "42";
+
+const T0_NS: i64 = 1_700_000_000_000_000_000;
+const CLOUDS: i64 = 31;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap();
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run `cargo build --release --bins` (nextest --workspace builds it)",
+        path.display()
+    );
+    path
+}
+
+fn node(exe: &str, log: &Path, extra: &[&str]) -> Child {
+    let mut cmd = Command::new(bin(exe));
+    cmd.args([
+        "--ros-args",
+        "-r",
+        &format!("__node:={exe}"),
+        "-r",
+        "__ns:=/cav1",
+        "--params-file",
+    ])
+    .arg(repo().join("launch_yaml/params/nodes.yaml"))
+    .args([
+        "-p",
+        "agent_id:=cav1",
+        "-p",
+        "agent_index:=1",
+        "-p",
+        "transport:=dds",
+        "-p",
+        "use_sim_time:=false",
+        "-p",
+    ])
+    .arg(format!(
+        "model_config:={}",
+        repo().join("models/configs/lite.yaml").display()
+    ));
+    let weights = repo().join("models/weights/lite.safetensors");
+    if weights.exists() {
+        cmd.arg("-p").arg(format!("weights:={}", weights.display()));
+    }
+    for e in extra {
+        cmd.args(["-p", e]);
+    }
+    let log = std::fs::File::create(log).unwrap();
+    cmd.env("ROS_DOMAIN_ID", DOMAIN)
+        .env("V2XPNP_TORCH_THREADS", "1")
+        .env(
+            "RUST_LOG",
+            format!(
+                "warn,agent_node=info,fusion_node=info,v2xpnp_nodes=info,{}",
+                v2xpnp_nodes::transport::dds::QUIET_LOG_DIRECTIVES
+            ),
+        )
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+fn stop(mut child: Child) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.wait();
+}
+
+#[derive(Default)]
+struct Seen {
+    states: Vec<i64>,
+    features: Vec<(i64, i64, usize)>,
+    objects: BTreeMap<i64, (String, usize)>,
+}
+
+#[test]
+fn cyclonedds_peer_and_nodes() {
+    if !v2xpnp_nodes::netns::isolate("cyclonedds_peer_and_nodes") {
+        return;
+    }
+    let python = python::interpreter();
+    let dir = tempfile::tempdir().unwrap();
+
+    // This process: a RustDDS participant that sees what the nodes publish.
+    let config = DdsConfig {
+        domain_id: DOMAIN.parse().unwrap(),
+        node_name: "dds_peer_test".into(),
+        ..DdsConfig::default()
+    };
+    let t = DdsTransport::new(&config).unwrap();
+    let mut states = t
+        .subscriber::<AgentState>("/v2x/agent_states", &Qos::reliable(100))
+        .unwrap();
+    let mut features = t
+        .subscriber::<BevFeature>("/v2x/bev_features", &Qos::reliable(100))
+        .unwrap();
+    let mut objects = t
+        .subscriber::<PredictedObjects>("/cav1/perception/objects", &Qos::reliable(100))
+        .unwrap();
+
+    let agent_log = dir.path().join("agent.log");
+    let fusion_log = dir.path().join("fusion.log");
+    let agent = node("agent_node", &agent_log, &[]);
+    let fusion = node("fusion_node", &fusion_log, &["collaboration_mode:=vc"]);
+
+    let done = Arc::new(AtomicBool::new(false));
+    let collector = {
+        let done = Arc::clone(&done);
+        std::thread::spawn(move || {
+            let mut seen = Seen::default();
+            loop {
+                let finished = done.load(Ordering::SeqCst);
+                while let Some(s) = states.try_recv().unwrap() {
+                    seen.states.push(s.msg.header.stamp.as_nanos());
+                }
+                while let Some(f) = features.try_recv().unwrap() {
+                    let m = &f.msg;
+                    assert_eq!(m.agent_id, "cav1");
+                    seen.features.push((
+                        m.header.stamp.as_nanos(),
+                        m.frame_stamps.first().map_or(-1, |s| s.as_nanos()),
+                        v2xpnp_msgs::cdr::encode(m).unwrap().len(),
+                    ));
+                }
+                while let Some(o) = objects.try_recv().unwrap() {
+                    seen.objects.insert(
+                        o.msg.header.stamp.as_nanos(),
+                        (o.msg.header.frame_id.clone(), o.msg.objects.len()),
+                    );
+                }
+                if finished {
+                    return seen;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+
+    let out = dir.path().join("peer.json");
+    let mut peer = Command::new(&python)
+        .arg(python::script("dds_peer.py"))
+        .arg(&out)
+        .args(["--agent", "cav1", "--ego", "cav1", "--clouds"])
+        .arg(CLOUDS.to_string())
+        .env("ROS_DOMAIN_ID", DOMAIN)
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The script bounds its own waits (60 s discovery, 30 s per step, 20 s at the
+    // end); this only guards against a hang.
+    let deadline = Instant::now() + Duration::from_secs(110);
+    let status = loop {
+        if let Some(s) = peer.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = peer.kill();
+            break peer.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // Let the last samples reach this process too (reliable; nothing is timed).
+    std::thread::sleep(Duration::from_millis(500));
+    stop(agent);
+    stop(fusion);
+    done.store(true, Ordering::SeqCst);
+    let seen = collector.join().unwrap();
+    let logs = format!(
+        "agent_node:\n{}\nfusion_node:\n{}",
+        std::fs::read_to_string(&agent_log).unwrap_or_default(),
+        std::fs::read_to_string(&fusion_log).unwrap_or_default()
+    );
+    assert!(status.success(), "dds_peer.py failed ({status}):\n{logs}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    println!("{logs}");
+
+    let problems = report["problems"].as_array().unwrap();
+    assert!(problems.is_empty(), "the peer found: {problems:?}\n{logs}");
+    let cloud_stamps: Vec<i64> = report["cloud_stamps_ns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_i64().unwrap())
+        .collect();
+    assert_eq!(
+        cloud_stamps,
+        (0..CLOUDS)
+            .map(|k| T0_NS + k * 100_000_000)
+            .collect::<Vec<_>>()
+    );
+    let steps: Vec<i64> = cloud_stamps
+        .iter()
+        .copied()
+        .filter(|s| (s - T0_NS) % 500_000_000 == 0)
+        .collect();
+    assert_eq!(steps.len(), 7);
+
+    // (b) The agent node consumed the Python clouds: one state and one feature per
+    // step, stamped with the step cloud's stamp (seen over RustDDS and Cyclone DDS).
+    let mut state_stamps = seen.states.clone();
+    state_stamps.sort_unstable();
+    assert_eq!(state_stamps, steps, "AgentStates seen here\n{logs}");
+    let feature_stamps: Vec<i64> = seen.features.iter().map(|f| f.0).collect();
+    assert_eq!(feature_stamps, steps, "BevFeatures seen here\n{logs}");
+    for (stamp, newest_frame, _) in &seen.features {
+        assert_eq!(stamp, newest_frame, "frame_stamps[0] is the cloud's stamp");
+    }
+    let mut peer_states: Vec<i64> = report["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            assert_eq!(s["agent_id"], "cav1");
+            assert_eq!(s["frame_id"], "map");
+            s["stamp_ns"].as_i64().unwrap()
+        })
+        .collect();
+    peer_states.sort_unstable();
+    assert_eq!(peer_states, steps, "AgentStates Cyclone DDS decoded");
+
+    // (a) The fusion node's PredictedObjects reached Cyclone DDS, decoded with its
+    // own IDL types: one per step, frame `map`, the same as RustDDS delivered here.
+    let peer_objects: BTreeMap<i64, (String, usize)> = report["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            (
+                o["stamp_ns"].as_i64().unwrap(),
+                (
+                    o["frame_id"].as_str().unwrap().to_string(),
+                    o["count"].as_u64().unwrap() as usize,
+                ),
+            )
+        })
+        .collect();
+    assert_eq!(
+        peer_objects.keys().copied().collect::<Vec<_>>(),
+        steps,
+        "PredictedObjects Cyclone DDS decoded\n{logs}"
+    );
+    assert!(peer_objects.values().all(|(frame, _)| frame == "map"));
+    assert_eq!(
+        peer_objects, seen.objects,
+        "Cyclone DDS and RustDDS saw the same PredictedObjects (stamp -> frame, count)"
+    );
+    let total: usize = peer_objects.values().map(|v| v.1).sum();
+    println!(
+        "dds_peer: {} steps; {total} objects over {} PredictedObjects; BevFeature CDR {} B",
+        steps.len(),
+        peer_objects.len(),
+        seen.features.first().map_or(0, |f| f.2)
+    );
+}
