@@ -55,6 +55,13 @@ pub const ODOMETRY_TOLERANCE_NS: i64 = 100_000_000;
 /// A cloud this fraction of a period before the next step's grid point triggers it.
 pub const TRIGGER_TOLERANCE: f64 = 0.1;
 
+/// Keep-last depth of the `points_qos: reliable` cloud subscription: 2 s of a 10 Hz
+/// LiDAR. A step (inference) can take longer than the 0.5 s a depth of 5 holds on a
+/// loaded machine, and the transport then dropped the next step's cloud; the clouds
+/// between steps cost only their CDR copy (they are counted, not parsed).
+/// (`sensor_data` keeps ROS 2's depth 5.)
+pub const CLOUD_QUEUE_DEPTH: u32 = 20;
+
 /// Odometry kept (ns before the newest).
 const ODOMETRY_KEEP_NS: i64 = 2_000_000_000;
 
@@ -95,6 +102,29 @@ pub struct AgentStepTiming {
     pub payload_bytes: usize,
     /// This node's wall clock when the feature was published (ns since the epoch).
     pub published_wall_ns: u64,
+}
+
+impl AgentStepTiming {
+    /// Logs this step at debug level on the target [`crate::node::TIMING_TARGET`], one
+    /// machine-readable line (`RUST_LOG=v2xpnp_timing=debug`; the latency bench
+    /// parses it): `agent cav1 stamp_ns=.. receive_us=.. parse_us=.. inference_us=..
+    /// serialize_us=.. publish_us=.. payload_bytes=.. published_wall_ns=..`
+    /// (`receive_us` -1 where the transport carries no publish time).
+    pub fn log(&self, agent_id: &str) {
+        tracing::debug!(
+            target: crate::node::TIMING_TARGET,
+            "agent {agent_id} stamp_ns={} receive_us={} parse_us={} inference_us={} \
+             serialize_us={} publish_us={} payload_bytes={} published_wall_ns={}",
+            self.stamp_ns,
+            self.receive_ns.map_or(-1, |r| (r / 1000) as i64),
+            self.parse.as_micros(),
+            self.inference.as_micros(),
+            self.serialize.as_micros(),
+            self.publish.as_micros(),
+            self.payload_bytes,
+            self.published_wall_ns
+        );
+    }
 }
 
 /// Counters of an agent node.
@@ -165,7 +195,7 @@ impl<'r> AgentNode<'r> {
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
         let cloud_qos = match p.points_qos {
-            CloudQos::Reliable => Qos::reliable(5),
+            CloudQos::Reliable => Qos::reliable(CLOUD_QUEUE_DEPTH),
             CloudQos::SensorData => Qos::sensor_data(),
         };
         let clouds = transport.subscriber::<PointCloud2>(&p.points_topic, &cloud_qos)?;
@@ -261,15 +291,7 @@ impl<'r> AgentNode<'r> {
         while !stop.load(Ordering::SeqCst) {
             if self.spin_once(Duration::from_millis(50))? > 0 {
                 if let Some(t) = self.last_timing {
-                    tracing::debug!(
-                        "step {} ns: parse {:?}, inference {:?}, serialize {:?}, publish {:?}, {} B",
-                        t.stamp_ns,
-                        t.parse,
-                        t.inference,
-                        t.serialize,
-                        t.publish,
-                        t.payload_bytes
-                    );
+                    t.log(&self.p.agent_id);
                 }
             }
         }

@@ -97,6 +97,34 @@ pub struct FusionReport {
     pub published_wall_ns: u64,
 }
 
+impl FusionReport {
+    /// Logs this step at debug level on the target [`crate::node::TIMING_TARGET`], one
+    /// machine-readable line: `fusion cav1 stamp_ns=.. receive_us=.. decode_us=..
+    /// inference_us=.. publish_us=.. detections=.. fused=rsu1,rsu2
+    /// dropped=cav2:out_of_range published_wall_ns=..` (`receive_us` of the ego's
+    /// feature, -1 when unknown).
+    pub fn log(&self, ego_id: &str) {
+        tracing::debug!(
+            target: crate::node::TIMING_TARGET,
+            "fusion {ego_id} stamp_ns={} receive_us={} decode_us={} inference_us={} \
+             publish_us={} detections={} fused={} dropped={} published_wall_ns={}",
+            self.stamp_ns,
+            self.receive_ns.map_or(-1, |r| (r / 1000) as i64),
+            self.decode.as_micros(),
+            self.inference.as_micros(),
+            self.publish.as_micros(),
+            self.detections,
+            self.fused.join(","),
+            self.dropped
+                .iter()
+                .map(|(id, why)| format!("{id}:{why}"))
+                .collect::<Vec<_>>()
+                .join(","),
+            self.published_wall_ns
+        );
+    }
+}
+
 /// Counters of a fusion node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FusionStats {
@@ -277,17 +305,7 @@ impl<'r> FusionNode<'r> {
         while !stop.load(Ordering::SeqCst) {
             if self.spin_once(Duration::from_millis(20))? > 0 {
                 if let Some(r) = &self.last {
-                    tracing::debug!(
-                        "step {} ns: {} detections, peers {:?}, dropped {:?}, decode {:?}, \
-                         inference {:?}, publish {:?}",
-                        r.stamp_ns,
-                        r.detections,
-                        r.fused,
-                        r.dropped,
-                        r.decode,
-                        r.inference,
-                        r.publish
-                    );
+                    r.log(&self.p.agent_id);
                 }
             }
         }

@@ -34,6 +34,10 @@ pub enum NodeError {
     Signals(std::io::Error),
 }
 
+/// The `tracing` target of the nodes' per-step timing lines (debug level):
+/// `RUST_LOG=info,v2xpnp_timing=debug` shows them.
+pub const TIMING_TARGET: &str = "v2xpnp_timing";
+
 /// `Result` of the nodes.
 pub type Result<T, E = NodeError> = std::result::Result<T, E>;
 
@@ -72,20 +76,44 @@ pub fn init_tracing(cfg: &NodeConfig) {
         .try_init();
 }
 
+/// libtorch intra-op threads of a node when `V2XPNP_TORCH_THREADS` is unset.
+///
+/// One: a host runs several nodes (a launch of five on two cores), and libtorch's
+/// default (one thread per core in every process) oversubscribes the cores: agent
+/// inference then took about twice as long and the agents lost step clouds at
+/// playback rate 1.0 (`cargo bench -p v2xpnp-tests --bench node_latency -- --torch-threads 0`,
+/// numbers in `BENCHMARKS.md`).
+pub const DEFAULT_TORCH_THREADS: i32 = 1;
+
+/// The libtorch thread count `V2XPNP_TORCH_THREADS` asks for: unset or empty
+/// [`DEFAULT_TORCH_THREADS`], `0` libtorch's own default (one per core), `N` N.
+pub fn torch_threads_from_env() -> Option<i32> {
+    match std::env::var("V2XPNP_TORCH_THREADS") {
+        Err(_) => Some(DEFAULT_TORCH_THREADS),
+        Ok(v) if v.trim().is_empty() => Some(DEFAULT_TORCH_THREADS),
+        Ok(v) => match v.trim().parse::<i32>() {
+            Ok(0) => None,
+            Ok(n) if n > 0 => Some(n),
+            _ => {
+                tracing::warn!(
+                    "V2XPNP_TORCH_THREADS={v:?} is not a thread count: using {DEFAULT_TORCH_THREADS}"
+                );
+                Some(DEFAULT_TORCH_THREADS)
+            }
+        },
+    }
+}
+
 /// Loads the model of a node: `model_config` (YAML), `weights` (empty: the seeded
-/// untrained weights, with a warning), `device`. `V2XPNP_TORCH_THREADS=N` limits
-/// libtorch's intra-op threads (a launch of five nodes on two cores runs better with
-/// 1).
+/// untrained weights, with a warning), `device`. libtorch's intra-op threads: see
+/// [`torch_threads_from_env`] (one per node unless `V2XPNP_TORCH_THREADS` says
+/// otherwise).
 ///
 /// # Errors
 ///
 /// [`NodeError::Model`] naming the file or the device.
 pub fn load_runtime(model_config: &str, weights: &str, device: &str) -> Result<Runtime> {
-    if let Some(n) = std::env::var("V2XPNP_TORCH_THREADS")
-        .ok()
-        .and_then(|v| v.trim().parse::<i32>().ok())
-        .filter(|n| *n > 0)
-    {
+    if let Some(n) = torch_threads_from_env() {
         tch::set_num_threads(n);
     }
     let model = |context: String| move |source| NodeError::Model { context, source };

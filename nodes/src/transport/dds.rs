@@ -579,10 +579,13 @@ impl Subscriber for DdsSubscriber {
         if !self.pending.is_empty() {
             return Ok(true);
         }
-        self.poll
-            .poll(&mut self.events, Some(timeout))
-            .map_err(|e| backend(&self.endpoint.topic, "poll", e))?;
-        Ok(!self.events.is_empty())
+        match self.poll.poll(&mut self.events, Some(timeout)) {
+            Ok(()) => Ok(!self.events.is_empty()),
+            // A signal (SIGTERM to stop the node) interrupted the wait: nothing
+            // arrived, the caller looks at its stop flag and polls again.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => Ok(false),
+            Err(e) => Err(backend(&self.endpoint.topic, "poll", e)),
+        }
     }
     fn matched_publishers(&self) -> usize {
         self.participant
