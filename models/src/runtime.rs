@@ -683,3 +683,37 @@ mod tests {
         assert!(rt.fuse(&bad, None).is_err());
     }
 }
+
+#[cfg(test)]
+mod frame_tests {
+    use super::*;
+
+    /// A feature seen by an agent lands where the same point is in the ego's grid,
+    /// with the poses `Runtime::fuse` passes (`ego.relative(agent)`).
+    #[test]
+    fn warping_by_relative_model_frames_puts_content_where_the_point_is() {
+        let grid = ModelConfig::lite().grid;
+        let res = grid.feature_res_m();
+        let (h, w) = (grid.feature_rows(), grid.feature_cols());
+        let cell = |x: f64, y: f64| {
+            (
+                ((y - grid.y_min_m) / res).floor() as i64,
+                ((x - grid.x_min_m) / res).floor() as i64,
+            )
+        };
+        let ego = Pose2 { x: 100.0, y: 50.0, z: 0.0, yaw: 0.3 };
+        let agent = Pose2 { x: 110.0, y: 45.0, z: 0.0, yaw: 0.3 + std::f64::consts::FRAC_PI_2 };
+        // A point 12 m ahead of the agent, 4 m to its left.
+        let local = [12.0 + 0.5 * res, 4.0 + 0.5 * res];
+        let in_map = agent.to_map(local);
+        let in_ego = ego.to_local(in_map);
+        let x = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
+        let (r, c) = cell(local[0], local[1]);
+        let _ = x.get(0).get(0).get(r).get(c).fill_(1.0);
+        let warped = crate::warp::warp_to_ego(&x, &[ego.relative(&agent)], &grid).unwrap();
+        let flat = warped.features.reshape([-1]);
+        let best = flat.argmax(0, false).int64_value(&[]);
+        let (er, ec) = cell(in_ego[0], in_ego[1]);
+        assert_eq!((best / w, best % w), (er, ec), "expected the peak at {in_ego:?}");
+    }
+}
