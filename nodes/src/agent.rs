@@ -289,11 +289,7 @@ impl<'r> AgentNode<'r> {
     /// As [`AgentNode::spin_once`].
     pub fn run(&mut self, stop: &AtomicBool) -> Result<()> {
         while !stop.load(Ordering::SeqCst) {
-            if self.spin_once(Duration::from_millis(50))? > 0 {
-                if let Some(t) = self.last_timing {
-                    t.log(&self.p.agent_id);
-                }
-            }
+            self.spin_once(Duration::from_millis(50))?;
         }
         Ok(())
     }
@@ -665,5 +661,8 @@ impl<'r> AgentNode<'r> {
             payload_bytes: msg.payload.len(),
             published_wall_ns: crate::transport::now_ns(),
         });
+        if let Some(t) = &self.last_timing {
+            t.log(&self.p.agent_id);
+        }
     }
 }

@@ -303,11 +303,7 @@ impl<'r> FusionNode<'r> {
     /// As [`FusionNode::spin_once`].
     pub fn run(&mut self, stop: &AtomicBool) -> Result<()> {
         while !stop.load(Ordering::SeqCst) {
-            if self.spin_once(Duration::from_millis(20))? > 0 {
-                if let Some(r) = &self.last {
-                    r.log(&self.p.agent_id);
-                }
-            }
+            self.spin_once(Duration::from_millis(20))?;
         }
         self.flush();
         Ok(())
@@ -683,6 +679,7 @@ impl<'r> FusionNode<'r> {
         report.inference = t2 - t1;
         report.publish = t3 - t2;
         report.published_wall_ns = crate::transport::now_ns();
+        report.log(&self.p.agent_id);
         self.last = Some(report);
     }
 }
