@@ -12,8 +12,9 @@
 //!    lite.safetensors`) AP@0.3 must reach a modest floor; without them the network
 //!    is untrained and only the structure is checked (the test says so).
 //! 2. iceoryx2 with rsu2's agent node (the peer in range) killed (SIGKILL) mid-bag:
-//!    the launch respawns it, the fusion node keeps publishing every step, and rsu2's
-//!    last feature is dropped as stale meanwhile.
+//!    the launch respawns it, the fusion node keeps publishing every step and fuses
+//!    rsu2 again (whether a step drops its last feature as stale meanwhile depends on
+//!    wall-clock timing and is not asserted).
 //! 3. DDS (ros2-client over RustDDS, loopback only): every step (but possibly the
 //!    first, see the test) is published and the objects are well-formed and score.
 //!
@@ -252,9 +253,12 @@ fn nodes_on_the_sample_bag() {
         .count();
     assert_eq!(starts, 2, "rsu2 respawned once:\n{}", c.output);
     assert_eq!(stamps(&c), expected_stamps(), "{}", c.output);
+    // Whether rsu2's last feature goes stale while it restarts depends on how fast
+    // the respawned process catches up (wall-clock timing), so it is not asserted;
+    // the fusion node must see rsu2 again after the restart.
     assert!(
-        c.output.contains("rsu2 stale="),
-        "rsu2's last feature goes stale while it restarts:\n{}",
+        c.output.contains("rsu2 fused="),
+        "rsu2 is fused again after its restart:\n{}",
         c.output
     );
     for bad in [
