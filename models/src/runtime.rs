@@ -701,8 +701,18 @@ mod frame_tests {
                 ((x - grid.x_min_m) / res).floor() as i64,
             )
         };
-        let ego = Pose2 { x: 100.0, y: 50.0, z: 0.0, yaw: 0.3 };
-        let agent = Pose2 { x: 110.0, y: 45.0, z: 0.0, yaw: 0.3 + std::f64::consts::FRAC_PI_2 };
+        let ego = Pose2 {
+            x: 100.0,
+            y: 50.0,
+            z: 0.0,
+            yaw: 0.3,
+        };
+        let agent = Pose2 {
+            x: 110.0,
+            y: 45.0,
+            z: 0.0,
+            yaw: 0.3 + std::f64::consts::FRAC_PI_2,
+        };
         // A point 12 m ahead of the agent, 4 m to its left.
         let local = [12.0 + 0.5 * res, 4.0 + 0.5 * res];
         let in_map = agent.to_map(local);
@@ -714,6 +724,10 @@ mod frame_tests {
         let flat = warped.features.reshape([-1]);
         let best = flat.argmax(0, false).int64_value(&[]);
         let (er, ec) = cell(in_ego[0], in_ego[1]);
-        assert_eq!((best / w, best % w), (er, ec), "expected the peak at {in_ego:?}");
+        assert_eq!(
+            (best / w, best % w),
+            (er, ec),
+            "expected the peak at {in_ego:?}"
+        );
     }
 }

@@ -211,6 +211,30 @@ fn nodes_on_the_sample_bag() {
         assert!(oa == ob, "the objects at {sa} ns differ between two runs");
     }
     check_and_score(&a, "iceoryx2");
+    // The recording opens in rosbags and mcap-ros2-support, which decode every
+    // message (the script raises on any error; rosbags also re-serializes each one
+    // and must get the stored bytes back).
+    let recording = dir.path().join("iox_a.mcap");
+    let out = v2xpnp_tests::python::run_script("bag_read_check.py", &[&recording]);
+    assert!(
+        out.status.success(),
+        "bag_read_check.py on the recording:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for topic in [
+        "/cav1/perception/objects",
+        "/cav1/perception/markers",
+        "/v2x/bev_features",
+        "/v2x/agent_states",
+    ] {
+        let rb = seen["rosbags"]["messages"][topic]["count"].as_u64();
+        let mr = seen["mcap_ros2"]["messages"][topic]["count"].as_u64();
+        assert!(
+            rb.is_some_and(|n| n > 0) && rb == mr,
+            "{topic}: rosbags decoded {rb:?}, mcap-ros2-support {mr:?}"
+        );
+    }
     assert!(
         a.output.contains("cav2 out_of_range=6") && !a.output.contains("cav2 fused="),
         "cav2, 77 m from cav1 in this bag, is dropped on every step:\n{}",
