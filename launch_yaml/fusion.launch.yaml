@@ -21,7 +21,7 @@ launch:
     description: "iceoryx2 (zero-copy, one host) or dds (ROS 2, between hosts)"
     choice: [{value: iceoryx2}, {value: dds}]
 - arg: {name: model_config, default: "$(find-pkg-share v2xpnp)/models/configs/lite.yaml", description: "model configuration YAML"}
-- arg: {name: weights, default: "", description: "safetensors weights (empty: untrained weights, with a warning)"}
+- arg: {name: weights, default: "$(find-pkg-share v2xpnp)/models/weights/lite.safetensors", description: "safetensors weights (the shipped lite weights; empty: untrained weights, with a warning)"}
 - arg: {name: device, default: cpu, description: "cpu, cuda or cuda:N"}
 - arg: {name: use_sim_time, default: "true", description: "take time from /clock (bag replay)"}
 - arg: {name: comm_range_m, default: "50.0", description: "peers farther than this (m) are dropped"}

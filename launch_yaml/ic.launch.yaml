@@ -14,7 +14,7 @@ launch:
     description: "iceoryx2 (zero-copy, one host) or dds (ROS 2, between hosts)"
     choice: [{value: iceoryx2}, {value: dds}]
 - arg: {name: model_config, default: "$(find-pkg-share v2xpnp)/models/configs/lite.yaml", description: "model configuration YAML"}
-- arg: {name: weights, default: "", description: "safetensors weights (empty: untrained weights, with a warning)"}
+- arg: {name: weights, default: "$(find-pkg-share v2xpnp)/models/weights/lite.safetensors", description: "safetensors weights (the shipped lite weights; empty: untrained weights, with a warning)"}
 - arg: {name: use_sim_time, default: "true", description: "take time from /clock (bag replay)"}
 
 # The included files see the arguments above (a ROS 2 include shares its scope).

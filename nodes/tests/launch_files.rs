@@ -79,6 +79,13 @@ fn node_config(p: &ProcessSpec) -> Result<NodeConfig, Box<dyn std::error::Error>
     Ok(NodeConfig::from_args(&exec, "/", p.args.iter().cloned())?)
 }
 
+fn shipped_weights() -> String {
+    repo()
+        .join("models/weights/lite.safetensors")
+        .to_string_lossy()
+        .into_owned()
+}
+
 fn lite_config() -> String {
     repo()
         .join("models/configs/lite.yaml")
@@ -117,7 +124,7 @@ fn check_agent(
         step_hz: 2.0,
         history_frames: 5,
         model_config: lite_config(),
-        weights: String::new(),
+        weights: shipped_weights(),
         transport,
         device: "cpu".into(),
     };
@@ -165,7 +172,7 @@ fn check_fusion(
         comm_range_m: 50.0,
         max_delay_secs: 0.5,
         model_config: lite_config(),
-        weights: String::new(),
+        weights: shipped_weights(),
         transport,
         device: "cpu".into(),
     };
