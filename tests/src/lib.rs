@@ -4,3 +4,38 @@ pub mod python;
 /// Sample values for every message type (shared with the msgs crate's own tests).
 #[path = "../../msgs/tests/support/sample.rs"]
 pub mod sample;
+
+use std::path::{Path, PathBuf};
+
+/// The repository root (above this crate).
+///
+/// # Panics
+/// Never in this layout (the crate lives one level below the root).
+#[allow(clippy::expect_used)]
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+/// An executable built next to the running test or bench binary
+/// (`target/release/deps/NAME-HASH` -> `target/release/NAME`).
+///
+/// # Panics
+/// If it is not built, saying how to build it.
+#[allow(clippy::expect_used)]
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the running executable");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run `cargo build --release --bins` (nextest --workspace builds it)",
+        path.display()
+    );
+    path
+}

@@ -22,11 +22,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use v2xpnp_tests::{bin, repo};
 
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
@@ -40,25 +41,6 @@ const DOMAIN: &str = "42";
 
 const T0_NS: i64 = 1_700_000_000_000_000_000;
 const CLOUDS: i64 = 31;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run `cargo build --release --bins` (nextest --workspace builds it)",
-        path.display()
-    );
-    path
-}
 
 fn node(exe: &str, log: &Path, extra: &[&str]) -> Child {
     let mut cmd = Command::new(bin(exe));

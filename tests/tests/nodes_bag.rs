@@ -24,35 +24,17 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+use v2xpnp_tests::{bin, repo};
 
 use v2xpnp_data::ScenarioBag;
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_pipeline::scene::Mode;
 use v2xpnp_pipeline::scoring::score_steps;
 use v2xpnp_rosbag::BagReader;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run `cargo build --release --bins` (nextest --workspace builds it)",
-        path.display()
-    );
-    path
-}
 
 struct Run {
     output: String,
