@@ -358,11 +358,7 @@ struct Trainer<'a> {
 
 impl Trainer<'_> {
     fn checkpoint(&self, vs: &nn::VarStore, pos: Position) -> Result<()> {
-        let dir = &self.opts.out_dir;
-        v2xpnp_models::weights::save(vs, &dir.join("checkpoint.safetensors"))?;
-        std::fs::write(dir.join("checkpoint.json"), serde_json::to_string(&pos)?)
-            .with_context(|| format!("writing {}", dir.join("checkpoint.json").display()))?;
-        Ok(())
+        trainer_checkpoint(self.opts, vs, None, pos)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -415,7 +411,6 @@ fn build_cache(
     net: &V2xpnp,
     scenes: &Scenes,
     cfg: &ModelConfig,
-    device: Device,
     quiet: bool,
 ) -> Result<(FeatureCache, Vec<(usize, u64)>)> {
     let sample_cfg = SampleConfig {
@@ -453,7 +448,6 @@ fn build_cache(
             .squeeze_dim(0)
             .to_kind(Kind::Half)
             .to_device(Device::Cpu);
-        let _ = device;
         cache.insert(key, (s.pose, bev));
     }
     pb.finish();
@@ -623,6 +617,85 @@ fn fuse_forward(
     Ok(net.ego.forward_t(&input, true)?)
 }
 
+/// One stage trained on cached features (stage 3, or stage 4 for F-Cooper).
+struct FuseStage {
+    label: &'static str,
+    iters: usize,
+    start: usize,
+    seed: u64,
+}
+
+/// Saves the training position (and the F-Cooper store's own checkpoint in stage 4).
+fn trainer_checkpoint(
+    opts: &TrainOptions,
+    vs: &nn::VarStore,
+    fcooper: Option<&nn::VarStore>,
+    pos: Position,
+) -> Result<()> {
+    let dir = &opts.out_dir;
+    if let Some(fvs) = fcooper {
+        v2xpnp_models::weights::save(fvs, &dir.join("fcooper_checkpoint.safetensors"))?;
+    }
+    v2xpnp_models::weights::save(vs, &dir.join("checkpoint.safetensors"))?;
+    std::fs::write(dir.join("checkpoint.json"), serde_json::to_string(&pos)?)
+        .with_context(|| format!("writing {}", dir.join("checkpoint.json").display()))?;
+    Ok(())
+}
+
+/// The loop of a stage on cached features: scenes from a loader thread, Adam with a
+/// cosine schedule, one metrics line per iteration, `checkpoint(iterations done)`
+/// every `checkpoint_every` iterations.
+#[allow(clippy::too_many_arguments)]
+fn run_fuse_stage(
+    trainer: &mut Trainer<'_>,
+    net: &V2xpnp,
+    vs: &nn::VarStore,
+    stage: &FuseStage,
+    steps: &[(usize, u64)],
+    poses: &Arc<HashMap<SweepKey, Pose2>>,
+    cache: &FeatureCache,
+    loss: &Loss,
+    checkpoint: impl Fn(usize) -> Result<()>,
+) -> Result<()> {
+    let opts = trainer.opts;
+    let rx = spawn_fuse_loader(
+        opts.bags.clone(),
+        opts.model.clone(),
+        steps.to_vec(),
+        poses.clone(),
+        stage.iters,
+        stage.start,
+        stage.seed,
+        opts.peer_dropout,
+    )?;
+    let mut opt = nn::Adam::default().wd(1e-4).build(vs, opts.fuse_lr)?;
+    let pb = progress(stage.iters, stage.start, stage.label, opts.quiet);
+    for it in stage.start..stage.iters {
+        let scene = rx
+            .recv()
+            .with_context(|| format!("the {} loader stopped", stage.label))??;
+        let lr = cosine_lr(opts.fuse_lr, it, stage.iters);
+        opt.set_lr(lr);
+        let out = fuse_forward(net, &scene, cache, opts.device)?;
+        let terms = loss.compute(&out, &scene.targets, 1.0)?;
+        opt.backward_step_clip_norm(&terms.total, 10.0);
+        trainer.log(
+            stage.label,
+            it,
+            &terms,
+            scene.targets.num_positive(),
+            lr,
+            &pb,
+        )?;
+        pb.inc(1);
+        if (it + 1) % opts.checkpoint_every == 0 {
+            checkpoint(it + 1)?;
+        }
+    }
+    pb.finish();
+    Ok(())
+}
+
 fn load_position(dir: &Path) -> Result<Option<Position>> {
     let p = dir.join("checkpoint.json");
     if !p.is_file() {
@@ -748,7 +821,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     // Stage 2: cache the frozen features.
     let scenes = Scenes::open(&opts.bags)?;
     freeze(&vs, &["agent.pillars", "agent.backbone"]);
-    let (cache, steps) = build_cache(&net, &scenes, cfg, device, opts.quiet)?;
+    let (cache, steps) = build_cache(&net, &scenes, cfg, opts.quiet)?;
     if steps.is_empty() {
         bail!("the training bags have no step with a full history and ground truth");
     }
@@ -762,38 +835,33 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
 
     // Stage 3: temporal + fusion + prediction.
     if pos.stage == 3 {
-        let rx = spawn_fuse_loader(
-            opts.bags.clone(),
-            cfg.clone(),
-            steps.clone(),
-            poses.clone(),
-            opts.fuse_iters,
-            pos.iteration,
-            opts.seed,
-            opts.peer_dropout,
-        )?;
-        let mut opt = nn::Adam::default().wd(1e-4).build(&vs, opts.fuse_lr)?;
-        let pb = progress(opts.fuse_iters, pos.iteration, "fuse", opts.quiet);
-        for it in pos.iteration..opts.fuse_iters {
-            let scene = rx.recv().context("the stage-3 loader stopped")??;
-            let lr = cosine_lr(opts.fuse_lr, it, opts.fuse_iters);
-            opt.set_lr(lr);
-            let out = fuse_forward(&net, &scene, &cache, device)?;
-            let terms = loss.compute(&out, &scene.targets, 1.0)?;
-            opt.backward_step_clip_norm(&terms.total, 10.0);
-            trainer.log("fuse", it, &terms, scene.targets.num_positive(), lr, &pb)?;
-            pb.inc(1);
-            if (it + 1) % opts.checkpoint_every == 0 {
-                trainer.checkpoint(
+        let stage = FuseStage {
+            label: "fuse",
+            iters: opts.fuse_iters,
+            start: pos.iteration,
+            seed: opts.seed,
+        };
+        run_fuse_stage(
+            &mut trainer,
+            &net,
+            &vs,
+            &stage,
+            &steps,
+            &poses,
+            &cache,
+            &loss,
+            |it| {
+                trainer_checkpoint(
+                    opts,
                     &vs,
+                    None,
                     Position {
                         stage: 3,
-                        iteration: it + 1,
+                        iteration: it,
                     },
-                )?;
-            }
-        }
-        pb.finish();
+                )
+            },
+        )?;
         pos = Position {
             stage: 4,
             iteration: 0,
@@ -825,42 +893,33 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             )?;
         }
         freeze(&fvs, &["agent."]);
-        let rx = spawn_fuse_loader(
-            opts.bags.clone(),
-            cfg.clone(),
-            steps.clone(),
-            poses.clone(),
-            opts.fcooper_iters,
+        let stage = FuseStage {
+            label: "fcooper",
+            iters: opts.fcooper_iters,
             start,
-            opts.seed + 1,
-            opts.peer_dropout,
-        )?;
-        let mut opt = nn::Adam::default().wd(1e-4).build(&fvs, opts.fuse_lr)?;
-        let pb = progress(opts.fcooper_iters, start, "fcooper", opts.quiet);
-        for it in start..opts.fcooper_iters {
-            let scene = rx.recv().context("the stage-4 loader stopped")??;
-            let lr = cosine_lr(opts.fuse_lr, it, opts.fcooper_iters);
-            opt.set_lr(lr);
-            let out = fuse_forward(&fnet, &scene, &cache, device)?;
-            let terms = loss.compute(&out, &scene.targets, 1.0)?;
-            opt.backward_step_clip_norm(&terms.total, 10.0);
-            trainer.log("fcooper", it, &terms, scene.targets.num_positive(), lr, &pb)?;
-            pb.inc(1);
-            if (it + 1) % opts.checkpoint_every == 0 {
-                v2xpnp_models::weights::save(
-                    &fvs,
-                    &opts.out_dir.join("fcooper_checkpoint.safetensors"),
-                )?;
-                trainer.checkpoint(
+            seed: opts.seed + 1,
+        };
+        run_fuse_stage(
+            &mut trainer,
+            &fnet,
+            &fvs,
+            &stage,
+            &steps,
+            &poses,
+            &cache,
+            &loss,
+            |it| {
+                trainer_checkpoint(
+                    opts,
                     &vs,
+                    Some(&fvs),
                     Position {
                         stage: 4,
-                        iteration: it + 1,
+                        iteration: it,
                     },
-                )?;
-            }
-        }
-        pb.finish();
+                )
+            },
+        )?;
         v2xpnp_models::weights::save(&fvs, &fpath)?;
         fcooper = Some(fpath);
     }
