@@ -4,12 +4,15 @@
     scripts/plot_metrics.py OUT.svg RUN_DIR/metrics.jsonl [MORE.jsonl ...]
 
 One panel per loss term (total, cls, reg, pred); the runs' stages follow each other
-on the x axis (iterations); curves are moving averages over 50 iterations.
+on the x axis (iterations); curves are moving averages over 50 iterations. Stage-3
+scenes trained in multi-step communication (`"multi_step": true`) get their own
+curve over the same iterations.
 """
 import json
 import sys
 
-COLORS = {"detect": "#1f77b4", "fuse": "#d62728", "fcooper": "#2ca02c"}
+COLORS = {"detect": "#1f77b4", "fuse": "#d62728", "fuse (multi-step)": "#ff7f0e",
+          "fcooper": "#2ca02c"}
 TERMS = ["loss", "cls", "reg", "pred"]
 W, H, PAD = 420, 260, 40
 
@@ -46,7 +49,8 @@ def main():
            f'<rect width="{2 * W}" height="{2 * H + 30}" fill="white"/>']
     for i, term in enumerate(TERMS):
         ox, oy = (i % 2) * W, (i // 2) * H
-        vals = [v for s in segments for v in smooth([r[term] for r in s[2]])]
+        vals = [v for s in segments for v in smooth([r[term] for r in s[2]
+                                                     if not r.get("multi_step")])]
         if not vals:
             continue
         hi = sorted(vals)[int(0.98 * (len(vals) - 1))] or 1.0
@@ -59,21 +63,26 @@ def main():
             svg.append(f'<text x="{ox + 2}" y="{y + 4:.1f}">{frac * hi:.2f}</text>')
         start = 0
         for label, stage, recs in segments:
-            ys = smooth([r[term] for r in recs])
-            pts = []
-            for j, v in enumerate(ys):
-                x = ox + PAD + (start + j) / max(total - 1, 1) * (W - 2 * PAD)
-                y = oy + 20 + (1 - min(v, hi) / hi) * (H - PAD - 20)
-                pts.append(f"{x:.1f},{y:.1f}")
-            svg.append(f'<polyline fill="none" stroke="{COLORS.get(stage, "#555")}" '
-                       f'stroke-width="1.2" points="{" ".join(pts)}"/>')
+            for multi in (False, True):
+                idx = [j for j, r in enumerate(recs) if bool(r.get("multi_step")) == multi]
+                if not idx:
+                    continue
+                ys = smooth([recs[j][term] for j in idx])
+                pts = []
+                for j, v in zip(idx, ys):
+                    x = ox + PAD + (start + j) / max(total - 1, 1) * (W - 2 * PAD)
+                    y = oy + 20 + (1 - min(v, hi) / hi) * (H - PAD - 20)
+                    pts.append(f"{x:.1f},{y:.1f}")
+                key = f"{stage} (multi-step)" if multi else stage
+                svg.append(f'<polyline fill="none" stroke="{COLORS.get(key, "#555")}" '
+                           f'stroke-width="1.2" points="{" ".join(pts)}"/>')
             start += len(recs)
         svg.append(f'<text x="{ox + PAD}" y="{oy + H - PAD + 15}">iterations 0 .. {total}</text>')
     x = 10
     for stage, color in COLORS.items():
         svg.append(f'<rect x="{x}" y="{2 * H + 10}" width="12" height="12" fill="{color}"/>'
                    f'<text x="{x + 16}" y="{2 * H + 20}">{stage}</text>')
-        x += 90
+        x += 130
     svg.append("</svg>")
     with open(out_path, "w") as f:
         f.write("\n".join(svg))

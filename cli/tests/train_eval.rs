@@ -37,7 +37,11 @@ fn train_resume_and_eval_on_the_sample_bag() {
         "--detect-iters",
         "4",
         "--fuse-iters",
-        "3",
+        "4",
+        "--multi-step-fraction",
+        "0.5",
+        "--recalibrate-bn",
+        "2",
         "--fcooper-iters",
         "2",
         "--checkpoint-every",
@@ -57,12 +61,18 @@ fn train_resume_and_eval_on_the_sample_bag() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 4 + 3 + 2);
+    assert_eq!(lines.len(), 4 + 4 + 2);
     assert!(lines
         .iter()
         .all(|l| l["loss"].as_f64().unwrap().is_finite()));
     assert_eq!(lines[0]["stage"], "detect");
-    assert_eq!(lines[8]["stage"], "fcooper");
+    assert_eq!(lines[9]["stage"], "fcooper");
+    // Half the stage-3 scenes went through multi-step communication.
+    let multi: Vec<bool> = lines[4..8]
+        .iter()
+        .map(|l| l["multi_step"].as_bool().unwrap())
+        .collect();
+    assert_eq!(multi, vec![false, true, false, true], "{lines:?}");
 
     // Resuming a finished run changes nothing.
     let before = std::fs::read(&weights).unwrap();
@@ -99,7 +109,14 @@ fn train_resume_and_eval_on_the_sample_bag() {
     );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    for method in ["no_fusion", "late", "early", "fcooper", "v2xpnp"] {
+    for method in [
+        "no_fusion",
+        "late",
+        "early",
+        "fcooper",
+        "v2xpnp",
+        "v2xpnp_multistep",
+    ] {
         let m = &report["vc"][method];
         for key in ["ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"] {
             assert!(

@@ -18,7 +18,7 @@
 use tch::{nn, Device, Kind, Tensor};
 
 use crate::backbone::Backbone;
-use crate::compress::{Compressor, Decompressor};
+use crate::compress::{Compressor, Decompressor, LinkPath};
 use crate::config::{GridConfig, ModelConfig};
 use crate::error::ModelError;
 use crate::fusion::{max_fusion, MultiAgentAttention};
@@ -238,7 +238,11 @@ impl EgoFusion {
             None
         };
         Ok(Self {
-            decompressor: Decompressor::new(&p / "decompress", cfg),
+            decompressor: match mode {
+                // Only the attention fusion runs multi-step communication.
+                FusionMode::Attention => Decompressor::with_frames(&p / "decompress", cfg),
+                FusionMode::Max => Decompressor::new(&p / "decompress", cfg),
+            },
             blocks,
             map,
             heads: Heads::new(&p / "heads", cfg),
@@ -247,50 +251,79 @@ impl EgoFusion {
         })
     }
 
-    /// The fused BEV feature of the ego, before the heads.
-    ///
-    /// # Shapes
-    /// returns `[B, C, H, W]`.
-    pub fn fuse(&self, input: &FusionInput<'_>, train: bool) -> Result<Tensor, ModelError> {
-        let s = dims(&input.features, "fusion features", 5)?;
-        let (b, n, cr, h, w) = (s[0], s[1], s[2], s[3], s[4]);
-        if input.ego_from_agent.len() != b as usize
-            || input.ego_from_agent.iter().any(|p| p.len() != n as usize)
-        {
+    /// Decompresses `[B, M, C / r, H, W]` maps, each conditioned on its relative yaw,
+    /// and warps them into the ego's grid; returns the maps `[B, M, C, H, W]` and
+    /// where each one has content, `[B, M, 1, H, W]` bool.
+    fn decompress_warp(
+        &self,
+        features: &Tensor,
+        ego_from: &[Vec<(f64, f64, f64)>],
+        path: LinkPath,
+        train: bool,
+    ) -> Result<(Tensor, Tensor), ModelError> {
+        let s = dims(features, "fusion features", 5)?;
+        let (b, m, cr, h, w) = (s[0], s[1], s[2], s[3], s[4]);
+        if ego_from.len() != b as usize || ego_from.iter().any(|p| p.len() != m as usize) {
             return Err(invalid(
                 "fusion ego_from_agent",
-                format!("need {b} x {n} poses"),
+                format!("need {b} x {m} poses"),
             ));
         }
         let c = self.cfg.backbone.out_channels;
-        let x = self
-            .decompressor
-            .forward_t(&input.features.f_reshape([b * n, cr, h, w])?, train)?; // [B N, C, H, W]
-        let x = x.f_reshape([b, n, c, h, w])?;
+        let yaws: Vec<f64> = ego_from.iter().flatten().map(|p| p.2).collect();
+        let x = self.decompressor.forward_posed_t(
+            &features.f_reshape([b * m, cr, h, w])?,
+            &yaws,
+            path,
+            train,
+        )?; // [B M, C, H, W]
+        let x = x.f_reshape([b, m, c, h, w])?;
         let mut warped = Vec::with_capacity(b as usize);
         let mut masks = Vec::with_capacity(b as usize);
-        for (i, poses) in input.ego_from_agent.iter().enumerate() {
+        for (i, poses) in ego_from.iter().enumerate() {
             let wr = warp_to_ego(&x.f_select(0, i as i64)?, poses, &self.cfg.grid)?;
             warped.push(wr.features);
             masks.push(wr.cell_mask);
         }
-        let x = Tensor::f_stack(&warped, 0)?; // [B, N, C, H, W]
-        let present = input.agent_mask.f_view([b, n, 1, 1, 1])?;
-        let cell_mask = Tensor::f_stack(&masks, 0)?.f_logical_and(&present)?; // [B, N, 1, H, W]
+        Ok((Tensor::f_stack(&warped, 0)?, Tensor::f_stack(&masks, 0)?))
+    }
+
+    /// The decompressor (statistics recalibration).
+    pub fn decompressor(&self) -> &Decompressor {
+        &self.decompressor
+    }
+
+    /// Multi-agent fusion of maps already in the ego's grid, then the map branch.
+    ///
+    /// # Shapes
+    /// `x`: `[B, N, C, H, W]`, `cell_mask`: `[B, N, 1, H, W]` -> `[B, C, H, W]`.
+    fn fuse_aligned(
+        &self,
+        x: Tensor,
+        cell_mask: &Tensor,
+        agent_types: &Tensor,
+        agent_mask: &Tensor,
+        map: Option<&MapBatch>,
+        train: bool,
+    ) -> Result<Tensor, ModelError> {
+        let s = dims(&x, "aligned features", 5)?;
+        let (b, n, c, h, w) = (s[0], s[1], s[2], s[3], s[4]);
+        let present = agent_mask.f_view([b, n, 1, 1, 1])?;
+        let cell_mask = cell_mask.f_logical_and(&present)?; // [B, N, 1, H, W]
         let mut x = x.f_masked_fill(&cell_mask.f_logical_not()?, 0.0)?;
         let ego = match self.mode {
             FusionMode::Max => max_fusion(&x, &cell_mask)?,
             FusionMode::Attention => {
                 let blocks = self.blocks.len();
                 for (i, (agents, spatial)) in self.blocks.iter().enumerate() {
-                    let (types, present) = (&input.agent_types, &input.agent_mask);
                     if i + 1 == blocks {
                         // Only the ego's map goes on: its queries alone (the same values).
-                        let ego = agents.forward_ego_t(&x, types, present, &cell_mask, train)?;
+                        let ego =
+                            agents.forward_ego_t(&x, agent_types, agent_mask, &cell_mask, train)?;
                         x = spatial.forward_t(&ego, train)?.f_unsqueeze(1)?; // [B, 1, C, H, W]
                         break;
                     }
-                    x = agents.forward_t(&x, types, present, &cell_mask, train)?;
+                    x = agents.forward_t(&x, agent_types, agent_mask, &cell_mask, train)?;
                     x = spatial
                         .forward_t(&x.f_reshape([b * n, c, h, w])?, train)?
                         .f_reshape([b, n, c, h, w])?
@@ -299,13 +332,102 @@ impl EgoFusion {
                 x.f_select(1, 0)? // [B, C, H, W]: the ego's map
             }
         };
-        match (&self.map, input.map) {
+        match (&self.map, map) {
             (Some((encoder, attention)), Some(map)) => {
                 let tokens = encoder.forward_t(&map.pieces, &map.piece_mask, train)?; // [B, S, C]
                 attention.forward_t(&ego, &tokens, map, train)
             }
             _ => Ok(ego),
         }
+    }
+
+    /// The fused BEV feature of the ego, before the heads.
+    ///
+    /// # Shapes
+    /// returns `[B, C, H, W]`.
+    pub fn fuse(&self, input: &FusionInput<'_>, train: bool) -> Result<Tensor, ModelError> {
+        let (x, cell_mask) = self.decompress_warp(
+            &input.features,
+            &input.ego_from_agent,
+            LinkPath::OneStep,
+            train,
+        )?;
+        self.fuse_aligned(
+            x,
+            &cell_mask,
+            &input.agent_types,
+            &input.agent_mask,
+            input.map,
+            train,
+        )
+    }
+
+    /// Multi-step communication: every agent sends its last `T` frames' compressed
+    /// backbone maps; the ego decompresses them, warps each frame straight into its
+    /// own grid, runs the agent's temporal blocks (`temporal`, the same weights as the
+    /// senders') per agent there, and fuses the agents as in [`Self::fuse`].
+    ///
+    /// # Shapes
+    /// returns `[B, C, H, W]`.
+    pub fn fuse_multi_step(
+        &self,
+        temporal: &AgentEncoder,
+        input: &MultiStepInput<'_>,
+        train: bool,
+    ) -> Result<Tensor, ModelError> {
+        let s = dims(&input.features, "multi-step features", 6)?;
+        let (b, n, t, cr, h, w) = (s[0], s[1], s[2], s[3], s[4], s[5]);
+        if input.ego_from_frame.len() != b as usize
+            || input
+                .ego_from_frame
+                .iter()
+                .any(|a| a.len() != n as usize || a.iter().any(|f| f.len() != t as usize))
+        {
+            return Err(invalid(
+                "multi-step ego_from_frame",
+                format!("need {b} x {n} x {t} poses"),
+            ));
+        }
+        let c = self.cfg.backbone.out_channels;
+        let flat: Vec<Vec<(f64, f64, f64)>> = input
+            .ego_from_frame
+            .iter()
+            .map(|a| a.iter().flatten().copied().collect())
+            .collect();
+        let (x, cells) = self.decompress_warp(
+            &input.features.f_reshape([b, n * t, cr, h, w])?,
+            &flat,
+            LinkPath::Frames,
+            train,
+        )?;
+        let frames = x.f_reshape([b * n, t, c, h, w])?;
+        let fused = temporal.fuse_history(
+            &frames,
+            &input.ages_secs.f_reshape([b * n, t])?,
+            &input.frame_mask.f_reshape([b * n, t])?,
+            train,
+        )?; // [B N, C, H, W]
+            // Where an agent has content: its current frame's footprint.
+        let cell_mask = cells.f_reshape([b, n, t, 1, h, w])?.f_select(2, t - 1)?; // [B, N, 1, H, W]
+        self.fuse_aligned(
+            fused.f_reshape([b, n, c, h, w])?,
+            &cell_mask,
+            &input.agent_types,
+            &input.agent_mask,
+            input.map,
+            train,
+        )
+    }
+
+    /// Multi-step fusion and heads.
+    pub fn forward_multi_step_t(
+        &self,
+        temporal: &AgentEncoder,
+        input: &MultiStepInput<'_>,
+        train: bool,
+    ) -> Result<HeadOutput, ModelError> {
+        self.heads
+            .forward(&self.fuse_multi_step(temporal, input, train)?)
     }
 
     /// Fusion and heads.
@@ -316,6 +438,27 @@ impl EgoFusion {
     ) -> Result<HeadOutput, ModelError> {
         self.heads.forward(&self.fuse(input, train)?)
     }
+}
+
+/// What the ego fuses in multi-step communication.
+#[derive(Debug)]
+pub struct MultiStepInput<'a> {
+    /// `[B, N, T, C / r, H, W]`: each agent's compressed backbone maps of its last
+    /// `T` frames, oldest first (zeros where a frame is missing); agent 0 is the ego.
+    pub features: Tensor,
+    /// `ego_from_frame[b][i][k]`: agent `i`'s frame `k` lidar pose in the ego's
+    /// current lidar frame (`(0, 0, 0)` for missing frames).
+    pub ego_from_frame: Vec<Vec<Vec<(f64, f64, f64)>>>,
+    /// `[B, N, T]` f32: each frame's age relative to that agent's current frame.
+    pub ages_secs: Tensor,
+    /// `[B, N, T]` bool: present frames (every present agent's last one is).
+    pub frame_mask: Tensor,
+    /// `[B, N]` i64: 0 CAV, 1 RSU.
+    pub agent_types: Tensor,
+    /// `[B, N]` bool: present agents.
+    pub agent_mask: Tensor,
+    /// The vector map around each ego.
+    pub map: Option<&'a MapBatch>,
 }
 
 /// The whole network in one variable store: `agent.*` and `ego.*`.
@@ -633,5 +776,152 @@ mod tests {
         }
         missing.sort();
         assert!(missing.is_empty(), "no gradient for {missing:?}");
+    }
+
+    /// A multi-step input of `n` agents with `t` random compressed frames each.
+    fn multi_step_input(
+        f: &Fixture,
+        features: Tensor,
+        frame_mask: Vec<Vec<bool>>,
+        agent_mask: Vec<bool>,
+    ) -> MultiStepInput<'static> {
+        let s = features.size();
+        let (n, t) = (s[1] as usize, s[2] as usize);
+        let _ = f;
+        let poses = vec![(0..n)
+            .map(|i| {
+                (0..t)
+                    .map(|k| {
+                        let back = (t - 1 - k) as f64;
+                        (3.0 * i as f64 - back, -2.0 * i as f64, 0.4 * i as f64)
+                    })
+                    .collect()
+            })
+            .collect()];
+        let ages: Vec<f32> = (0..n)
+            .flat_map(|_| (0..t).map(move |k| (t - 1 - k) as f32 * 0.5))
+            .collect();
+        let flat: Vec<bool> = frame_mask.iter().flatten().copied().collect();
+        MultiStepInput {
+            features,
+            ego_from_frame: poses,
+            ages_secs: Tensor::from_slice(&ages).view([1, n as i64, t as i64]),
+            frame_mask: Tensor::from_slice(&flat).view([1, n as i64, t as i64]),
+            agent_types: Tensor::from_slice(&(0..n as i64).map(|i| i % 2).collect::<Vec<_>>())
+                .view([1, n as i64]),
+            agent_mask: mask_tensor(&[agent_mask], Device::Cpu).unwrap(),
+            map: None,
+        }
+    }
+
+    #[test]
+    fn multi_step_shapes_and_masks() {
+        let f = fixture(FusionMode::Attention);
+        let (h, w) = (f.cfg.grid.feature_rows(), f.cfg.grid.feature_cols());
+        let cr = f.cfg.backbone.out_channels / f.cfg.compression.ratio;
+        let base = Tensor::randn([1, 2, 3, cr, h, w], (Kind::Float, Device::Cpu));
+        let run = |x: &Tensor, frames: Vec<Vec<bool>>, agents: Vec<bool>| {
+            f.net
+                .ego
+                .forward_multi_step_t(
+                    &f.net.agent,
+                    &multi_step_input(&f, x.shallow_clone(), frames, agents),
+                    false,
+                )
+                .unwrap()
+        };
+        let all = || vec![vec![true; 3]; 2];
+        let a = run(&base, all(), vec![true, true]);
+        let anchors = f.cfg.anchors.per_cell() as i64;
+        assert_eq!(a.cls.size(), vec![1, anchors, h, w]);
+        assert!(a.reg.isfinite().all().int64_value(&[]) == 1);
+        // A missing frame (the peer's oldest) changes nothing whatever it holds.
+        let garbage = base.copy();
+        let _ = garbage.narrow(1, 1, 1).narrow(2, 0, 1).fill_(1e4);
+        let gap = || vec![vec![true; 3], vec![false, true, true]];
+        let b1 = run(&base, gap(), vec![true, true]);
+        let b2 = run(&garbage, gap(), vec![true, true]);
+        assert!(b1.cls.equal(&b2.cls) && b1.traj.equal(&b2.traj));
+        // ... but it does matter when present.
+        let b3 = run(&garbage, all(), vec![true, true]);
+        assert!(!b3.cls.allclose(&b1.cls, 1e-6, 1e-6, false));
+        // An absent agent changes nothing whatever it holds.
+        let noise = base.copy();
+        let _ = noise.narrow(1, 1, 1).fill_(-3e3);
+        let c1 = run(&base, all(), vec![true, false]);
+        let c2 = run(&noise, all(), vec![true, false]);
+        assert!(c1.cls.equal(&c2.cls) && c1.reg.equal(&c2.reg));
+        assert!(!c1.cls.allclose(&a.cls, 1e-6, 1e-6, false));
+        // Poses of the wrong count are refused.
+        let mut bad = multi_step_input(&f, base.shallow_clone(), all(), vec![true, true]);
+        bad.ego_from_frame[0][1].pop();
+        assert!(f
+            .net
+            .ego
+            .forward_multi_step_t(&f.net.agent, &bad, false)
+            .is_err());
+    }
+
+    #[test]
+    fn multi_step_is_the_same_parts_in_the_other_order() {
+        // The ego alone with one frame: multi-step must equal decompressing the
+        // frame, running the agent's temporal block on it, then the ego's fusion.
+        let f = fixture(FusionMode::Attention);
+        let (h, w) = (f.cfg.grid.feature_rows(), f.cfg.grid.feature_cols());
+        let cr = f.cfg.backbone.out_channels / f.cfg.compression.ratio;
+        let x = Tensor::randn([1, 1, 1, cr, h, w], (Kind::Float, Device::Cpu));
+        let input = MultiStepInput {
+            features: x.shallow_clone(),
+            ego_from_frame: vec![vec![vec![(0.0, 0.0, 0.0)]]],
+            ages_secs: Tensor::zeros([1, 1, 1], (Kind::Float, Device::Cpu)),
+            frame_mask: Tensor::ones([1, 1, 1], (Kind::Bool, Device::Cpu)),
+            agent_types: Tensor::zeros([1, 1], (Kind::Int64, Device::Cpu)),
+            agent_mask: mask_tensor(&[vec![true]], Device::Cpu).unwrap(),
+            map: None,
+        };
+        let got = f
+            .net
+            .ego
+            .fuse_multi_step(&f.net.agent, &input, false)
+            .unwrap();
+        let dec = f
+            .net
+            .ego
+            .decompressor
+            .forward_posed_t(&x.view([1, cr, h, w]), &[0.0], LinkPath::Frames, false)
+            .unwrap();
+        let temporal = f
+            .net
+            .agent
+            .fuse_history(
+                &dec.unsqueeze(1),
+                &Tensor::zeros([1, 1], (Kind::Float, Device::Cpu)),
+                &Tensor::ones([1, 1], (Kind::Bool, Device::Cpu)),
+                false,
+            )
+            .unwrap();
+        let (_, cells) = f
+            .net
+            .ego
+            .decompress_warp(
+                &x.view([1, 1, cr, h, w]),
+                &[vec![(0.0, 0.0, 0.0)]],
+                LinkPath::Frames,
+                false,
+            )
+            .unwrap();
+        let want = f
+            .net
+            .ego
+            .fuse_aligned(
+                temporal.unsqueeze(1),
+                &cells,
+                &input.agent_types,
+                &input.agent_mask,
+                None,
+                false,
+            )
+            .unwrap();
+        assert!(got.allclose(&want, 1e-5, 1e-5, false));
     }
 }

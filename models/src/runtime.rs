@@ -25,8 +25,9 @@ use crate::anchors::Anchors;
 use crate::config::ModelConfig;
 use crate::decode::{decode, DetectedObject};
 use crate::error::ModelError;
+use crate::head::HeadOutput;
 use crate::map::{MapBatch, MapInput, MapPolyline};
-use crate::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
+use crate::network::{mask_tensor, FusionInput, FusionMode, MultiStepInput, V2xpnp};
 
 /// Height of every agent's model frame above its `base_link` (m).
 pub const MODEL_FRAME_HEIGHT_M: f64 = 1.9;
@@ -276,6 +277,26 @@ pub struct AgentFeature {
     pub feature: Tensor,
 }
 
+/// One frame an agent sends in multi-step communication.
+#[derive(Debug)]
+pub struct SentFrame {
+    /// The sweep's stamp (ns).
+    pub stamp_ns: i64,
+    /// The agent's model frame in map at that stamp.
+    pub pose: Pose2,
+    /// `[C / r, H, W]` or `[1, C / r, H, W]`: the frame's compressed backbone map.
+    pub feature: Tensor,
+}
+
+/// One agent's frames as the ego fuses them in multi-step communication.
+#[derive(Debug)]
+pub struct AgentFrames {
+    /// [`AGENT_CAV`] or [`AGENT_RSU`].
+    pub agent_type: u8,
+    /// The `T` history slots, oldest first; the last (current) one must be present.
+    pub frames: Vec<Option<SentFrame>>,
+}
+
 /// One detected object in `map`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Detection {
@@ -482,6 +503,136 @@ impl Runtime {
         }
     }
 
+    /// A received map as `[C / r, H, W]` f32 on the model's device.
+    fn link_tensor(&self, feature: &Tensor, what: &str) -> Result<Tensor, ModelError> {
+        let (cr, h, w) = self.link_shape();
+        let f = feature.f_reshape([-1])?;
+        if f.numel() != (cr * h * w) as usize {
+            return Err(invalid(
+                "fusion",
+                format!(
+                    "{what} has {} values, the link carries {cr} x {h} x {w}",
+                    f.numel()
+                ),
+            ));
+        }
+        Ok(f.f_view([cr, h, w])?
+            .f_to_device(self.device)?
+            .f_to_kind(Kind::Float)?)
+    }
+
+    /// The map batch of one ego.
+    fn map_batch(
+        &self,
+        map: Option<&[MapPolyline]>,
+        ego: &Pose2,
+    ) -> Result<Option<MapBatch>, ModelError> {
+        match self.map_input(map, ego)? {
+            Some(m) => Ok(Some(MapBatch::from_inputs(&[&m])?.to_device(self.device)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Decoded head outputs of one ego, in map.
+    fn detections(&self, out: &HeadOutput, ego: &Pose2) -> Result<Vec<Detection>, ModelError> {
+        let objects = decode(out, &self.anchors, &self.cfg().post)?;
+        Ok(objects
+            .into_iter()
+            .next()
+            .unwrap_or_default()
+            .iter()
+            .map(|d| Detection::from_local(d, ego))
+            .collect())
+    }
+
+    /// The message of one frame in multi-step communication: its backbone map
+    /// through the same 1x1 compression.
+    ///
+    /// # Shapes
+    /// returns `[1, C / r, H, W]`.
+    pub fn frame_message(&self, frame: &FrameFeature) -> Result<Tensor, ModelError> {
+        tch::no_grad(|| self.net.agent.compress(&frame.bev))
+    }
+
+    /// The ego's half in multi-step communication: `agents[0]` is the ego (its
+    /// current frame's pose defines the output grid); every agent's frames are
+    /// warped into it and fused over time there, then over agents.
+    pub fn fuse_multi_step(
+        &self,
+        agents: &[AgentFrames],
+        map: Option<&[MapPolyline]>,
+    ) -> Result<Vec<Detection>, ModelError> {
+        let t = self.cfg().temporal.history_frames;
+        let Some(Some(ego)) = agents.first().and_then(|a| a.frames.last()) else {
+            return Err(invalid("fusion", "no ego frame"));
+        };
+        let ego_pose = ego.pose;
+        let (cr, h, w) = self.link_shape();
+        let n = agents.len();
+        let mut features = Vec::with_capacity(n * t);
+        let mut poses = Vec::with_capacity(n);
+        let mut ages = Vec::with_capacity(n * t);
+        let mut mask = Vec::with_capacity(n * t);
+        let mut types = Vec::with_capacity(n);
+        for (i, a) in agents.iter().enumerate() {
+            if a.frames.len() != t {
+                return Err(invalid(
+                    "fusion",
+                    format!(
+                        "agent {i} has {} frames, the model takes {t}",
+                        a.frames.len()
+                    ),
+                ));
+            }
+            let Some(Some(current)) = a.frames.last() else {
+                return Err(invalid("fusion", format!("agent {i} has no current frame")));
+            };
+            let mut agent_poses = Vec::with_capacity(t);
+            for (k, slot) in a.frames.iter().enumerate() {
+                match slot {
+                    Some(f) => {
+                        features
+                            .push(self.link_tensor(&f.feature, &format!("agent {i} frame {k}"))?);
+                        agent_poses.push(ego_pose.relative(&f.pose));
+                        ages.push(((current.stamp_ns - f.stamp_ns) as f64 * 1e-9) as f32);
+                        mask.push(true);
+                    }
+                    None => {
+                        features.push(Tensor::f_zeros([cr, h, w], (Kind::Float, self.device))?);
+                        agent_poses.push((0.0, 0.0, 0.0));
+                        ages.push(0.0);
+                        mask.push(false);
+                    }
+                }
+            }
+            poses.push(agent_poses);
+            types.push(i64::from(a.agent_type.min(1)));
+        }
+        let map_batch = self.map_batch(map, &ego_pose)?;
+        let (n, t) = (n as i64, t as i64);
+        let out = tch::no_grad(|| {
+            let input = MultiStepInput {
+                features: Tensor::f_stack(&features, 0)?.f_view([1, n, t, cr, h, w])?,
+                ego_from_frame: vec![poses],
+                ages_secs: Tensor::f_from_slice(&ages)?
+                    .f_view([1, n, t])?
+                    .f_to_device(self.device)?,
+                frame_mask: Tensor::f_from_slice(&mask)?
+                    .f_view([1, n, t])?
+                    .f_to_device(self.device)?,
+                agent_types: Tensor::f_from_slice(&types)?
+                    .f_view([1, n])?
+                    .f_to_device(self.device)?,
+                agent_mask: mask_tensor(&[vec![true; n as usize]], self.device)?,
+                map: map_batch.as_ref(),
+            };
+            self.net
+                .ego
+                .forward_multi_step_t(&self.net.agent, &input, false)
+        })?;
+        self.detections(&out, &ego_pose)
+    }
+
     /// The ego's half: `agents[0]` is the ego (its pose defines the output grid),
     /// the others are peers already checked for range and age.
     pub fn fuse(
@@ -492,34 +643,15 @@ impl Runtime {
         let Some(ego) = agents.first() else {
             return Err(invalid("fusion", "no ego feature"));
         };
-        let (cr, h, w) = self.link_shape();
         let mut features = Vec::with_capacity(agents.len());
         let mut poses = Vec::with_capacity(agents.len());
         let mut types = Vec::with_capacity(agents.len());
         for (i, a) in agents.iter().enumerate() {
-            let f = a.feature.f_reshape([-1])?;
-            if f.numel() != (cr * h * w) as usize {
-                return Err(invalid(
-                    "fusion",
-                    format!(
-                        "feature {i} has {} values, the link carries {cr} x {h} x {w}",
-                        f.numel()
-                    ),
-                ));
-            }
-            features.push(
-                f.f_view([cr, h, w])?
-                    .f_to_device(self.device)?
-                    .f_to_kind(Kind::Float)?,
-            );
+            features.push(self.link_tensor(&a.feature, &format!("feature {i}"))?);
             poses.push(ego.pose.relative(&a.pose));
             types.push(i64::from(a.agent_type.min(1)));
         }
-        let map_input = self.map_input(map, &ego.pose)?;
-        let map_batch = match &map_input {
-            Some(m) => Some(MapBatch::from_inputs(&[m])?.to_device(self.device)?),
-            None => None,
-        };
+        let map_batch = self.map_batch(map, &ego.pose)?;
         let n = agents.len() as i64;
         let out = tch::no_grad(|| {
             let input = FusionInput {
@@ -533,14 +665,7 @@ impl Runtime {
             };
             self.net.ego.forward_t(&input, false)
         })?;
-        let objects = decode(&out, &self.anchors, &self.cfg().post)?;
-        Ok(objects
-            .into_iter()
-            .next()
-            .unwrap_or_default()
-            .iter()
-            .map(|d| Detection::from_local(d, &ego.pose))
-            .collect())
+        self.detections(&out, &ego.pose)
     }
 }
 
@@ -681,6 +806,50 @@ mod tests {
             feature: Tensor::zeros([3], (Kind::Float, Device::Cpu)),
         }];
         assert!(rt.fuse(&bad, None).is_err());
+
+        // Multi-step: T frames per agent, a gap allowed, the current one required.
+        let t = cfg.temporal.history_frames;
+        let msg = rt.frame_message(&f).unwrap();
+        assert_eq!(msg.size(), vec![1, cr, h, w]);
+        let frames = |gap: bool, stamp0: i64, at: Pose2| -> Vec<Option<SentFrame>> {
+            (0..t)
+                .map(|k| {
+                    (!(gap && k == 0)).then(|| SentFrame {
+                        stamp_ns: stamp0 + k as i64 * 500_000_000,
+                        pose: at,
+                        feature: msg.shallow_clone(),
+                    })
+                })
+                .collect()
+        };
+        let agents = [
+            AgentFrames {
+                agent_type: AGENT_CAV,
+                frames: frames(false, 0, p),
+            },
+            AgentFrames {
+                agent_type: AGENT_RSU,
+                frames: frames(true, 0, pose(10.0, 0.0, 1.0)),
+            },
+        ];
+        // (The same runtime twice: `cargo test` runs tests on threads that share
+        // torch's global seed, so two loads are only identical in their own process.)
+        let a = rt.fuse_multi_step(&agents, None).unwrap();
+        assert_eq!(a, rt.fuse_multi_step(&agents, None).unwrap());
+        let mut short = frames(false, 0, p);
+        short.pop();
+        let bad = [AgentFrames {
+            agent_type: AGENT_CAV,
+            frames: short,
+        }];
+        assert!(rt.fuse_multi_step(&bad, None).is_err());
+        let mut no_current = frames(false, 0, p);
+        *no_current.last_mut().unwrap() = None;
+        let bad = [AgentFrames {
+            agent_type: AGENT_CAV,
+            frames: no_current,
+        }];
+        assert!(rt.fuse_multi_step(&bad, None).is_err());
     }
 }
 

@@ -62,6 +62,26 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<(), ModelError> {
 /// [`ModelError::WeightsFile`] when the file is missing or not safetensors; the
 /// first missing, mis-shaped or unexpected tensor otherwise (nothing is copied then).
 pub fn load(vs: &mut VarStore, path: &Path) -> Result<(), ModelError> {
+    load_checked(vs, path, false).map(|_| ())
+}
+
+/// Like [`load`], but the store may have tensors the file lacks (a network that
+/// grew a part since the file was written: training's `--init`); those keep their
+/// values and their names are returned. Mis-shaped and unexpected tensors are
+/// still errors.
+///
+/// # Errors
+///
+/// As [`load`], without [`ModelError::WeightsMissing`].
+pub fn load_matching(vs: &mut VarStore, path: &Path) -> Result<Vec<String>, ModelError> {
+    load_checked(vs, path, true)
+}
+
+fn load_checked(
+    vs: &mut VarStore,
+    path: &Path,
+    allow_missing: bool,
+) -> Result<Vec<String>, ModelError> {
     if !path.is_file() {
         return Err(file_error(path, "no such file"));
     }
@@ -71,8 +91,10 @@ pub fn load(vs: &mut VarStore, path: &Path) -> Result<(), ModelError> {
         .collect();
     let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
     let name_of = || path.display().to_string();
+    let mut missing = Vec::new();
     for (name, var) in &vars {
         match file.get(name) {
+            None if allow_missing => missing.push(name.clone()),
             None => {
                 return Err(ModelError::WeightsMissing {
                     file: name_of(),
@@ -106,7 +128,8 @@ pub fn load(vs: &mut VarStore, path: &Path) -> Result<(), ModelError> {
             }
         }
         Ok(())
-    })
+    })?;
+    Ok(missing)
 }
 
 #[cfg(test)]
@@ -207,6 +230,14 @@ mod tests {
             matches!(&err, ModelError::WeightsMissing { name, expected, .. } if name == "small.out.bias" && expected == &[2]),
             "{err}"
         );
+        // load_matching takes what is there and names what is not.
+        let var = |s: &VarStore, name: &str| s.variables()[name].shallow_clone();
+        let before = var(&vs, "small.out.weight").copy();
+        let missing = load_matching(&mut vs, &file).unwrap();
+        assert_eq!(missing, vec!["small.out.bias", "small.out.weight"]);
+        assert!(var(&vs, "small.out.weight").equal(&before));
+        let conv = var(&fewer, "small.block.conv.weight");
+        assert!(var(&vs, "small.block.conv.weight").equal(&conv));
 
         // One tensor has another shape: 5 output channels instead of 4.
         let other = VarStore::new(Device::Cpu);
@@ -218,6 +249,7 @@ mod tests {
             Default::default(),
         );
         save(&other, &file).unwrap();
+        assert!(load_matching(&mut vs, &file).is_err());
         let err = load(&mut vs, &file).unwrap_err();
         assert!(
             matches!(&err, ModelError::WeightsShape { name, expected, found, .. }

@@ -1,19 +1,21 @@
 //! The real per-step cost on a scenario bag, through the runtime the nodes run: one
 //! agent's step (cloud into the model frame, encode, fuse its `T` history frames,
 //! compress) and the ego's fusion of every agent in range with the map, decoding and
-//! NMS included, with trained weights.
+//! NMS included, with trained weights. Also multi-step communication: the sender
+//! compresses only its new frame, the ego fuses every agent's `T` frames over time and
+//! then over agents.
 //!
 //! Run: `cargo bench -p v2xpnp-pipeline --bench bag_step -- BAG WEIGHTS [steps]`
 //! (default: bags/sample_vc.mcap, models/weights/lite.safetensors).
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context as _;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_models::network::FusionMode;
-use v2xpnp_models::runtime::{AgentFeature, History, Runtime};
+use v2xpnp_models::runtime::{AgentFeature, AgentFrames, History, Runtime, SentFrame};
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::scene::{agent_type, map_polylines, ModelSweep};
 
@@ -47,6 +49,11 @@ fn main() -> anyhow::Result<()> {
     let t = cfg.temporal.history_frames;
     let mut histories: Vec<History> = bag.agents.iter().map(|_| History::new()).collect();
     let mut times: [Vec<f64>; 4] = Default::default();
+    // Multi-step: the sender's compression of its new frame, the ego's fusion.
+    let mut ms_times: [Vec<f64>; 2] = Default::default();
+    let mut sent: Vec<HashMap<i64, tch::Tensor>> =
+        bag.agents.iter().map(|_| HashMap::new()).collect();
+    let mut frames_of = Vec::new();
     let mut points = VecDeque::new();
     for stamp in bag.step_stamps(&sample_cfg).into_iter().take(max_steps) {
         let mut feats = Vec::new();
@@ -63,6 +70,26 @@ fn main() -> anyhow::Result<()> {
                 .context("pose")?;
             let feature = rt.agent_feature(&slots)?;
             let t2 = Instant::now();
+            let newest = slots.last().copied().flatten().context("the new frame")?;
+            let message = rt.frame_message(newest)?;
+            if a == bag.ego {
+                ms_times[0].push(t2.elapsed().as_secs_f64() * 1e3);
+            }
+            sent[a].insert(newest.stamp_ns, message);
+            sent[a].retain(|k, _| *k >= newest.stamp_ns - period_ns * t as i64);
+            frames_of.push(AgentFrames {
+                agent_type: agent_type(&bag.agents[a]),
+                frames: slots
+                    .iter()
+                    .map(|f| {
+                        f.map(|f| SentFrame {
+                            stamp_ns: f.stamp_ns,
+                            pose: f.pose,
+                            feature: sent[a][&f.stamp_ns].shallow_clone(),
+                        })
+                    })
+                    .collect(),
+            });
             if a == bag.ego {
                 times[0].push((t1 - t0).as_secs_f64() * 1e3);
                 times[1].push((t2 - t1).as_secs_f64() * 1e3);
@@ -86,6 +113,11 @@ fn main() -> anyhow::Result<()> {
                 + (t3 - t2).as_secs_f64() * 1e3,
         );
         let _ = (n, dets.len());
+        frames_of.swap(0, bag.ego);
+        let t4 = Instant::now();
+        let _ = rt.fuse_multi_step(&frames_of, map.as_deref())?;
+        ms_times[1].push(t4.elapsed().as_secs_f64() * 1e3);
+        frames_of.clear();
     }
     let median = |v: &mut Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
@@ -116,6 +148,15 @@ fn main() -> anyhow::Result<()> {
     println!(
         "  one agent step + ego fusion             {:8.1} ms",
         median(d)
+    );
+    let [e, f] = &mut ms_times;
+    println!(
+        "  multi-step agent: compress the new frame {:7.1} ms",
+        median(e)
+    );
+    println!(
+        "  multi-step ego: {t} frames x all agents   {:8.1} ms",
+        median(f)
     );
     Ok(())
 }

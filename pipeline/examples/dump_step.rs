@@ -44,6 +44,32 @@ fn main() -> anyhow::Result<()> {
         }],
         map.as_deref(),
     )?;
+    // Multi-step with the ego alone: its T frames.
+    let period = (rt.cfg().temporal.frame_period_secs * 1e9).round() as u64;
+    let tt = rt.cfg().temporal.history_frames as u64;
+    let mut frames = Vec::new();
+    for k in (0..tt).rev() {
+        let st = t - k * period;
+        let sw = ModelSweep::from_sweep(&bag.sweep(ego, st)?.context("no ego sweep")?);
+        let ff = rt.encode_frame(sw.stamp_ns, sw.pose, &sw.xyz_m, &sw.intensity)?;
+        frames.push(Some(v2xpnp_models::runtime::SentFrame {
+            stamp_ns: ff.stamp_ns,
+            pose: ff.pose,
+            feature: rt.frame_message(&ff)?,
+        }));
+    }
+    let ms = rt.fuse_multi_step(
+        &[v2xpnp_models::runtime::AgentFrames {
+            agent_type: agent_type(&bag.agents[ego]),
+            frames,
+        }],
+        map.as_deref(),
+    )?;
+    println!(
+        "multi-step (ego alone): {} detections, best score {:.2}",
+        ms.len(),
+        ms.iter().map(|d| d.score).fold(0.0f32, f32::max)
+    );
     let names: Vec<&str> = parts.iter().map(|&i| bag.agents[i].name.as_str()).collect();
     let gts = ground_truth_boxes(&bag.objects_at(t, &cfg), &bag.agents[ego].name, &names);
     println!("{} detections", dets.len());

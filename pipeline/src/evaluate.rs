@@ -8,6 +8,7 @@
 //! | `early` | the raw points of every participant, moved into the ego's model frame per history frame, through the single-agent path |
 //! | `fcooper` | every participant's feature, element-wise max after warping (its own fine-tuned ego weights) |
 //! | `v2xpnp` | every participant's feature, heterogeneous multi-agent attention |
+//! | `v2xpnp_multistep` | multi-step communication: every participant's last `T` frames, each its backbone map through the 1x1 compression; the ego warps them into its grid, fuses each agent's over time there (the agents' temporal weights), then over agents |
 //!
 //! Participants: the ego of the mode ([`Mode::participants`]) and the peers the mode
 //! allows within the communication range at the step (the fusion node's rule).
@@ -25,7 +26,9 @@ use v2xpnp_eval::{EvalConfig, Evaluator};
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::nms::nms;
-use v2xpnp_models::runtime::{AgentFeature, Detection, FrameFeature, Pose2, Runtime};
+use v2xpnp_models::runtime::{
+    AgentFeature, AgentFrames, Detection, FrameFeature, Pose2, Runtime, SentFrame,
+};
 use v2xpnp_models::ModelConfig;
 
 use crate::scene::{agent_type, map_polylines, Mode, ModelSweep};
@@ -44,16 +47,19 @@ pub enum Method {
     FCooper,
     /// Multi-agent attention (the product).
     V2xpnp,
+    /// V2XPnP with multi-step communication (frames sent, time fused at the ego).
+    V2xpnpMultiStep,
 }
 
 impl Method {
     /// All, in the table's order.
-    pub const ALL: [Method; 5] = [
+    pub const ALL: [Method; 6] = [
         Self::NoFusion,
         Self::Late,
         Self::Early,
         Self::FCooper,
         Self::V2xpnp,
+        Self::V2xpnpMultiStep,
     ];
 
     /// Parses a `--methods` entry.
@@ -69,6 +75,7 @@ impl Method {
             Self::Early => "early",
             Self::FCooper => "fcooper",
             Self::V2xpnp => "v2xpnp",
+            Self::V2xpnpMultiStep => "v2xpnp_multistep",
         }
     }
 
@@ -79,6 +86,7 @@ impl Method {
             Self::Early => "Early Fusion",
             Self::FCooper => "F-Cooper",
             Self::V2xpnp => "V2XPnP",
+            Self::V2xpnpMultiStep => "V2XPnP multi-step",
         };
         MethodInfo::new(self.key(), label, true, true)
     }
@@ -119,6 +127,9 @@ fn collab(mode: Mode) -> CollabMode {
 /// What an agent sent: its type, its model frame and the compressed feature.
 type SentFeature = (u8, Pose2, tch::Tensor);
 
+/// A multi-step frame message: stamp, pose, compressed map.
+type FrameMessage = (i64, Pose2, tch::Tensor);
+
 /// Per-bag frame features of one runtime, encoded once per (agent, stamp).
 struct FrameCache<'a> {
     rt: &'a Runtime,
@@ -127,9 +138,8 @@ struct FrameCache<'a> {
     frames: HashMap<(usize, u64), Option<FrameFeature>>,
     early: HashMap<(Vec<usize>, usize, u64), Option<FrameFeature>>,
     features: HashMap<(usize, u64), Option<SentFeature>>,
-    /// Bytes of the multi-step messages V2XPnP peers would send (every history
-    /// frame's backbone feature through the same 1x1 compression).
-    multi_step: LinkBytes,
+    /// Multi-step messages: each frame's compressed backbone map.
+    messages: HashMap<(usize, u64), Option<FrameMessage>>,
 }
 
 impl<'a> FrameCache<'a> {
@@ -141,7 +151,7 @@ impl<'a> FrameCache<'a> {
             frames: HashMap::new(),
             early: HashMap::new(),
             features: HashMap::new(),
-            multi_step: LinkBytes::default(),
+            messages: HashMap::new(),
         }
     }
 
@@ -296,19 +306,45 @@ impl LinkBytes {
     }
 }
 
-/// Bytes of the multi-step message of `agent` at `t`: each of its `T` frames'
-/// backbone feature compressed by the same 1x1 conv, sent together.
-fn multi_step_bytes(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<usize> {
+/// What `agent` sends at `t` in multi-step communication: its frames of the step's
+/// slots (the current one present, else `None`), and the bytes of that message.
+fn agent_frames(
+    c: &mut FrameCache<'_>,
+    agent: usize,
+    t: u64,
+) -> Result<Option<(AgentFrames, usize)>> {
     let stamps = slot_stamps(t, c.rt.cfg());
+    let mut frames = Vec::with_capacity(stamps.len());
     let mut maps = Vec::new();
-    for s in &stamps {
-        c.frame(agent, *s)?;
-        if let Some(f) = &c.frames[&(agent, *s)] {
-            maps.push(tch::no_grad(|| c.rt.net.agent.compress(&f.bev))?);
+    for &s in &stamps {
+        if !c.messages.contains_key(&(agent, s)) {
+            c.frame(agent, s)?;
+            let m = match &c.frames[&(agent, s)] {
+                Some(f) => Some((f.stamp_ns, f.pose, c.rt.frame_message(f)?)),
+                None => None,
+            };
+            c.messages.insert((agent, s), m);
         }
+        frames.push(c.messages[&(agent, s)].as_ref().map(|(stamp, pose, f)| {
+            maps.push(f.shallow_clone());
+            SentFrame {
+                stamp_ns: *stamp,
+                pose: *pose,
+                feature: f.shallow_clone(),
+            }
+        }));
     }
-    let stacked = tch::Tensor::cat(&maps, 0);
-    feature_message_bytes(&stacked, maps.len() as u32)
+    if !matches!(frames.last(), Some(Some(_))) {
+        return Ok(None);
+    }
+    let bytes = feature_message_bytes(&tch::Tensor::cat(&maps, 0), maps.len() as u32)?;
+    Ok(Some((
+        AgentFrames {
+            agent_type: agent_type(&c.bag.agents[agent]),
+            frames,
+        },
+        bytes,
+    )))
 }
 
 fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
@@ -367,10 +403,6 @@ fn run_method(
                     if let Some(f) = agent_feature(c, a, t)? {
                         if a != ego {
                             link.add(feature_message_bytes(&f.feature, 1)?);
-                            if method == Method::V2xpnp {
-                                let bytes = multi_step_bytes(c, a, t)?;
-                                c.multi_step.add(bytes);
-                            }
                         }
                         feats.push(f);
                     } else if a == ego {
@@ -381,6 +413,23 @@ fn run_method(
                     continue;
                 }
                 rt.fuse(&feats, map)?
+            }
+            Method::V2xpnpMultiStep => {
+                let mut agents = Vec::new();
+                for &a in &parts {
+                    if let Some((frames, bytes)) = agent_frames(c, a, t)? {
+                        if a != ego {
+                            link.add(bytes);
+                        }
+                        agents.push(frames);
+                    } else if a == ego {
+                        break;
+                    }
+                }
+                if agents.is_empty() {
+                    continue;
+                }
+                rt.fuse_multi_step(&agents, map)?
             }
             Method::Late => {
                 let mut dets = Vec::new();
@@ -485,7 +534,6 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     );
     let mut evals: HashMap<(Mode, Method), Evaluator> = HashMap::new();
     let mut links: HashMap<(Mode, Method), LinkBytes> = HashMap::new();
-    let mut multi: HashMap<Mode, LinkBytes> = HashMap::new();
     for bag in &bags {
         let map = bag.map.as_ref().map(map_polylines);
         let mut main_cache = FrameCache::new(&main, bag);
@@ -501,11 +549,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                     _ => &mut main_cache,
                 };
                 let link = links.entry((mode, method)).or_default();
-                let before = cache.multi_step;
                 let steps = run_method(method, cache, mode, map.as_deref(), &pb, link)?;
-                let m = multi.entry(mode).or_default();
-                m.bytes += cache.multi_step.bytes - before.bytes;
-                m.messages += cache.multi_step.messages - before.messages;
                 evals
                     .entry((mode, method))
                     .or_insert_with(|| Evaluator::new(opts.eval_config.clone()))
@@ -530,9 +574,6 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                 method.key().to_string(),
                 links.get(&(mode, method)).copied().unwrap_or_default(),
             ));
-        }
-        if let Some(m) = multi.get(&mode) {
-            bytes.push((mode, "v2xpnp (multi-step)".to_string(), *m));
         }
     }
     Ok(Evaluation { report, bytes })

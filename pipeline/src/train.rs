@@ -38,9 +38,10 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_models::anchors::Anchors;
+use v2xpnp_models::compress::LinkPath;
 use v2xpnp_models::loss::Loss;
 use v2xpnp_models::map::{MapBatch, MapInput, MapPolyline};
-use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
+use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, MultiStepInput, V2xpnp};
 use v2xpnp_models::runtime::{HistoryLayout, Pose2};
 use v2xpnp_models::targets::{assign, Targets};
 use v2xpnp_models::voxel::{PillarTensors, Voxelizer};
@@ -77,6 +78,12 @@ pub struct TrainOptions {
     pub fcooper_iters: usize,
     /// Probability of dropping each peer in stage 3.
     pub peer_dropout: f64,
+    /// Share of stage-3 scenes trained in multi-step communication (every agent
+    /// sends its frames, the ego fuses them over time); the rest are one-step.
+    pub multi_step_fraction: f64,
+    /// Scenes per link path for recomputing the decompressor's running statistics
+    /// after stage 3 (0: keep the running averages of training).
+    pub recalibrate_bn: usize,
     /// Prediction loss scale in stage 1 (a single frame shows no motion).
     pub detect_pred_scale: f64,
     /// Iterations between checkpoints.
@@ -102,6 +109,8 @@ struct Position {
 struct MetricLine {
     stage: &'static str,
     iteration: usize,
+    /// A stage-3 scene trained in multi-step communication.
+    multi_step: bool,
     loss: f64,
     cls: f64,
     reg: f64,
@@ -143,6 +152,8 @@ struct FuseScene {
     poses: Vec<Pose2>,
     targets: Targets,
     map: Option<MapBatch>,
+    /// Trained through the multi-step path.
+    multi_step: bool,
 }
 
 fn cosine_lr(base: f64, it: usize, total: usize) -> f64 {
@@ -366,6 +377,7 @@ impl Trainer<'_> {
         &mut self,
         stage: &'static str,
         iteration: usize,
+        multi_step: bool,
         terms: &v2xpnp_models::loss::LossTerms,
         positives: i64,
         lr: f64,
@@ -375,6 +387,7 @@ impl Trainer<'_> {
         let line = MetricLine {
             stage,
             iteration,
+            multi_step,
             loss: v(&terms.total),
             cls: v(&terms.cls),
             reg: v(&terms.reg),
@@ -464,6 +477,7 @@ fn spawn_fuse_loader(
     start: usize,
     seed: u64,
     peer_dropout: f64,
+    multi_step_fraction: f64,
 ) -> Result<Receiver<Result<FuseScene>>> {
     let scenes = Scenes::open(&paths)?;
     let (tx, rx) = sync_channel(4);
@@ -476,7 +490,11 @@ fn spawn_fuse_loader(
         for _ in 0..start {
             rng.next_u64();
         }
-        for _ in start..iters {
+        for it in start..iters {
+            // Multi-step scenes interleaved evenly: exactly `fraction` of them.
+            let multi_step = (((it + 1) as f64 * multi_step_fraction).floor()
+                - (it as f64 * multi_step_fraction).floor())
+                > 0.0;
             let make = |rng: &mut Rng| -> Result<Option<FuseScene>> {
                 let (b, t) = steps[rng.below(steps.len())];
                 let bag = &scenes.bags[b];
@@ -539,6 +557,7 @@ fn spawn_fuse_loader(
                     poses: out_poses,
                     targets: targets_of(&anchors, &gt, &cfg)?,
                     map,
+                    multi_step,
                 }))
             };
             let scene = loop {
@@ -556,13 +575,18 @@ fn spawn_fuse_loader(
     Ok(rx)
 }
 
-/// The forward pass of stage 3/4 on one scene.
-fn fuse_forward(
+/// A planar pose in another frame: `(dx, dy, dyaw)`.
+type Planar = (f64, f64, f64);
+
+/// What one-step communication sends in a scene: every participant's temporally
+/// fused, compressed map `[N, C/r, H, W]` and its pose in the ego's frame.
+fn one_step_link(
     net: &V2xpnp,
     scene: &FuseScene,
     cache: &FeatureCache,
     device: Device,
-) -> Result<v2xpnp_models::head::HeadOutput> {
+    train: bool,
+) -> Result<(Tensor, Vec<Planar>)> {
     let mut aligned = Vec::with_capacity(scene.agents.len());
     let mut ages = Vec::new();
     let mut masks = Vec::new();
@@ -603,18 +627,183 @@ fn fuse_forward(
     let frames = Tensor::stack(&aligned, 0); // [N, T, C, H, W]
     let ages = Tensor::from_slice(&ages).view([n, t]).to_device(device);
     let mask = mask_tensor(&masks, device)?;
-    let fused = net.agent.fuse_history(&frames, &ages, &mask, true)?; // [N, C, H, W]
+    let fused = net.agent.fuse_history(&frames, &ages, &mask, train)?; // [N, C, H, W]
     let sent = net.agent.compress(&fused)?; // [N, C/r, H, W]
     let ego = scene.poses[0];
+    Ok((sent, scene.poses.iter().map(|p| ego.relative(p)).collect()))
+}
+
+/// What multi-step communication sends in a scene: every participant's frames
+/// compressed one by one, `[N T, C/r, H, W]`, each frame's pose in the ego's current
+/// frame `[N][T]`, ages `[N T]` and presence `[N T]`.
+type MultiStepLink = (Tensor, Vec<Vec<Planar>>, Vec<f32>, Vec<bool>);
+
+fn multi_step_link(
+    net: &V2xpnp,
+    scene: &FuseScene,
+    cache: &FeatureCache,
+    device: Device,
+) -> Result<MultiStepLink> {
+    let ego = scene.poses[0];
+    let mut frames = Vec::new();
+    let mut poses = Vec::with_capacity(scene.agents.len());
+    let mut ages = Vec::new();
+    let mut mask = Vec::new();
+    for (i, (_, slots)) in scene.agents.iter().enumerate() {
+        let current_key = slots
+            .last()
+            .copied()
+            .flatten()
+            .context("a participant without its current frame")?;
+        let current = cache
+            .get(&current_key)
+            .context("a participant without its current frame")?;
+        // The scene's (jittered) current pose; past frames keep their odometry
+        // relative to the current one.
+        let now_pose = current.0;
+        let jittered = scene.poses[i];
+        let mut agent_poses = Vec::with_capacity(slots.len());
+        for k in slots {
+            match k.and_then(|k| cache.get(&k).map(|(p, f)| (k, p, f))) {
+                Some((key, p, f)) => {
+                    let (dx, dy, dyaw) = now_pose.relative(p);
+                    let [x, y] = jittered.to_map([dx, dy]);
+                    let in_map = Pose2 {
+                        x,
+                        y,
+                        z: p.z,
+                        yaw: jittered.yaw + dyaw,
+                    };
+                    frames.push(f.to_device(device).to_kind(Kind::Float));
+                    agent_poses.push(ego.relative(&in_map));
+                    ages.push(((current_key.2 - key.2) as f64 * 1e-9) as f32);
+                    mask.push(true);
+                }
+                None => {
+                    frames.push(
+                        current
+                            .1
+                            .to_device(device)
+                            .to_kind(Kind::Float)
+                            .zeros_like(),
+                    );
+                    agent_poses.push((0.0, 0.0, 0.0));
+                    ages.push(0.0);
+                    mask.push(false);
+                }
+            }
+        }
+        poses.push(agent_poses);
+    }
+    let sent = net.agent.compress(&Tensor::stack(&frames, 0))?; // [N T, C/r, H, W]
+    Ok((sent, poses, ages, mask))
+}
+
+/// The forward pass of stage 3/4 on one scene: one-step, or multi-step (the ego
+/// warps every frame into its current frame, fuses each agent's over time there
+/// with the agents' temporal blocks, then over agents).
+fn fuse_forward(
+    net: &V2xpnp,
+    scene: &FuseScene,
+    cache: &FeatureCache,
+    device: Device,
+) -> Result<v2xpnp_models::head::HeadOutput> {
+    let n = scene.agents.len() as i64;
     let types: Vec<i64> = scene.agents.iter().map(|(t, _)| i64::from(*t)).collect();
+    let agent_types = Tensor::from_slice(&types).view([1, n]).to_device(device);
+    let agent_mask = mask_tensor(&[vec![true; n as usize]], device)?;
+    if scene.multi_step {
+        let (sent, poses, ages, mask) = multi_step_link(net, scene, cache, device)?;
+        let s = sent.size();
+        let t = s[0] / n;
+        let input = MultiStepInput {
+            features: sent.view([1, n, t, s[1], s[2], s[3]]),
+            ego_from_frame: vec![poses],
+            ages_secs: Tensor::from_slice(&ages).view([1, n, t]).to_device(device),
+            frame_mask: Tensor::from_slice(&mask).view([1, n, t]).to_device(device),
+            agent_types,
+            agent_mask,
+            map: scene.map.as_ref(),
+        };
+        return Ok(net.ego.forward_multi_step_t(&net.agent, &input, true)?);
+    }
+    let (sent, ego_from) = one_step_link(net, scene, cache, device, true)?;
     let input = FusionInput {
         features: sent.unsqueeze(0),
-        ego_from_agent: vec![scene.poses.iter().map(|p| ego.relative(p)).collect()],
-        agent_types: Tensor::from_slice(&types).view([1, n]).to_device(device),
-        agent_mask: mask_tensor(&[vec![true; n as usize]], device)?,
+        ego_from_agent: vec![ego_from],
+        agent_types,
+        agent_mask,
         map: scene.map.as_ref(),
     };
     Ok(net.ego.forward_t(&input, true)?)
+}
+
+/// Recomputes the decompressor's running statistics, for each link path, from the
+/// training scenes ("precise BN"): the average over `scenes` scenes of each scene's
+/// per-channel mean and variance of the normalisation's input, in eval mode
+/// upstream. Training normalises with each batch's own statistics, and the running
+/// averages it keeps on the way lag behind the weights; these are what eval mode
+/// then uses.
+#[allow(clippy::too_many_arguments)]
+fn recalibrate_decompressor(
+    net: &V2xpnp,
+    opts: &TrainOptions,
+    steps: &[(usize, u64)],
+    poses: &Arc<HashMap<SweepKey, Pose2>>,
+    cache: &FeatureCache,
+    scenes: usize,
+    seed: u64,
+) -> Result<()> {
+    let dec = net.ego.decompressor();
+    for (path, fraction, label) in [
+        (LinkPath::OneStep, 0.0, "bn one-step"),
+        (LinkPath::Frames, 1.0, "bn frames"),
+    ] {
+        let rx = spawn_fuse_loader(
+            opts.bags.clone(),
+            opts.model.clone(),
+            steps.to_vec(),
+            poses.clone(),
+            scenes,
+            0,
+            seed,
+            opts.peer_dropout,
+            fraction,
+        )?;
+        let pb = progress(scenes, 0, label, opts.quiet);
+        let (mut mean, mut var): (Option<Tensor>, Option<Tensor>) = (None, None);
+        for _ in 0..scenes {
+            let scene = rx.recv().context("the recalibration loader stopped")??;
+            let (m, v) = tch::no_grad(|| -> Result<(Tensor, Tensor)> {
+                let (sent, yaws) = match path {
+                    LinkPath::OneStep => {
+                        let (sent, ego_from) =
+                            one_step_link(net, &scene, cache, opts.device, false)?;
+                        (sent, ego_from.iter().map(|p| p.2).collect::<Vec<_>>())
+                    }
+                    LinkPath::Frames => {
+                        let (sent, poses, _, _) = multi_step_link(net, &scene, cache, opts.device)?;
+                        (sent, poses.iter().flatten().map(|p| p.2).collect())
+                    }
+                };
+                let x = dec.pre_norm(&sent, &yaws)?;
+                let dims = [0i64, 2, 3];
+                Ok((
+                    x.mean_dim(dims.as_slice(), false, Kind::Float),
+                    x.var_dim(dims.as_slice(), true, false),
+                ))
+            })?;
+            mean = Some(mean.map_or(m.shallow_clone(), |a| a + &m));
+            var = Some(var.map_or(v.shallow_clone(), |a| a + &v));
+            pb.inc(1);
+        }
+        pb.finish();
+        if let (Some(m), Some(v)) = (mean, var) {
+            dec.set_statistics(path, &(m / scenes as f64), &(v / scenes as f64))?;
+        }
+    }
+    tracing::info!("decompressor statistics recalibrated on {scenes} scenes per path");
+    Ok(())
 }
 
 /// One stage trained on cached features (stage 3, or stage 4 for F-Cooper).
@@ -623,6 +812,7 @@ struct FuseStage {
     iters: usize,
     start: usize,
     seed: u64,
+    multi_step_fraction: f64,
 }
 
 /// Saves the training position (and the F-Cooper store's own checkpoint in stage 4).
@@ -667,6 +857,7 @@ fn run_fuse_stage(
         stage.start,
         stage.seed,
         opts.peer_dropout,
+        stage.multi_step_fraction,
     )?;
     let mut opt = nn::Adam::default().wd(1e-4).build(vs, opts.fuse_lr)?;
     let pb = progress(stage.iters, stage.start, stage.label, opts.quiet);
@@ -682,6 +873,7 @@ fn run_fuse_stage(
         trainer.log(
             stage.label,
             it,
+            scene.multi_step,
             &terms,
             scene.targets.num_positive(),
             lr,
@@ -722,8 +914,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     };
     let resumed = opts.resume && load_position(&opts.out_dir)?.is_some();
     if let (Some(init), false) = (&opts.init, resumed) {
-        v2xpnp_models::weights::load(&mut vs, init)?;
+        let missing = v2xpnp_models::weights::load_matching(&mut vs, init)?;
         tracing::info!("initialised from {}", init.display());
+        if !missing.is_empty() {
+            tracing::warn!(
+                "{} lacks {} tensors, which keep their initial values: {}",
+                init.display(),
+                missing.len(),
+                missing.join(", ")
+            );
+        }
     }
     if opts.resume {
         if let Some(p) = load_position(&opts.out_dir)? {
@@ -783,7 +983,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             let out = net.ego.forward_t(&input, true)?;
             let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
             opt.backward_step_clip_norm(&terms.total, 10.0);
-            trainer.log("detect", it, &terms, batch.targets.num_positive(), lr, &pb)?;
+            trainer.log(
+                "detect",
+                it,
+                false,
+                &terms,
+                batch.targets.num_positive(),
+                lr,
+                &pb,
+            )?;
             pb.inc(1);
             if (it + 1) % opts.checkpoint_every == 0 {
                 trainer.checkpoint(
@@ -840,6 +1048,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             iters: opts.fuse_iters,
             start: pos.iteration,
             seed: opts.seed,
+            multi_step_fraction: opts.multi_step_fraction,
         };
         run_fuse_stage(
             &mut trainer,
@@ -862,6 +1071,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
                 )
             },
         )?;
+        if opts.recalibrate_bn > 0 {
+            recalibrate_decompressor(
+                &net,
+                opts,
+                &steps,
+                &poses,
+                &cache,
+                opts.recalibrate_bn,
+                opts.seed ^ 0xb17,
+            )?;
+        }
         pos = Position {
             stage: 4,
             iteration: 0,
@@ -898,6 +1118,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             iters: opts.fcooper_iters,
             start,
             seed: opts.seed + 1,
+            multi_step_fraction: 0.0,
         };
         run_fuse_stage(
             &mut trainer,

@@ -53,10 +53,11 @@ pub struct EvalArgs {
     /// Collaboration modes: vc, ic, v2v, i2i (comma-separated).
     #[arg(long, default_value = "vc", value_delimiter = ',')]
     pub mode: Vec<String>,
-    /// Methods: no_fusion, late, early, fcooper, v2xpnp (comma-separated).
+    /// Methods: no_fusion, late, early, fcooper, v2xpnp, v2xpnp_multistep
+    /// (comma-separated).
     #[arg(
         long,
-        default_value = "no_fusion,late,early,fcooper,v2xpnp",
+        default_value = "no_fusion,late,early,fcooper,v2xpnp,v2xpnp_multistep",
         value_delimiter = ','
     )]
     pub methods: Vec<String>,
@@ -100,7 +101,9 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         .iter()
         .map(|m| {
             Method::parse(m).with_context(|| {
-                format!("--methods {m}: expected no_fusion, late, early, fcooper or v2xpnp")
+                format!(
+                    "--methods {m}: expected no_fusion, late, early, fcooper, v2xpnp or v2xpnp_multistep"
+                )
             })
         })
         .collect::<Result<Vec<_>>>()?;

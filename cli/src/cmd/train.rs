@@ -54,13 +54,22 @@ pub struct TrainArgs {
     /// Probability of dropping each peer in stage 3.
     #[arg(long, default_value_t = 0.25)]
     pub peer_dropout: f64,
+    /// Share of stage-3 scenes trained in multi-step communication (frames sent,
+    /// fused over time at the ego); the rest one-step.
+    #[arg(long, default_value_t = 0.25)]
+    pub multi_step_fraction: f64,
+    /// Scenes per link path (one-step, multi-step) for recomputing the
+    /// decompressor's batch-norm statistics after stage 3 (0: off).
+    #[arg(long, default_value_t = 200)]
+    pub recalibrate_bn: usize,
     /// Iterations between checkpoints.
     #[arg(long, default_value_t = 200)]
     pub checkpoint_every: usize,
     /// Continue from OUT_DIR/checkpoint.json.
     #[arg(long)]
     pub resume: bool,
-    /// Start from these weights (a previous run's) instead of a fresh initialisation.
+    /// Start from these weights (a previous run's) instead of a fresh initialisation;
+    /// tensors the file lacks (parts added since) keep their initial values.
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Torch CPU threads (0: torch's default).
@@ -103,6 +112,8 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
         fuse_lr: args.fuse_lr,
         fcooper_iters: args.fcooper_iters,
         peer_dropout: args.peer_dropout,
+        multi_step_fraction: args.multi_step_fraction.clamp(0.0, 1.0),
+        recalibrate_bn: args.recalibrate_bn,
         detect_pred_scale: 0.2,
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
