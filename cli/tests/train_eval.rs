@@ -55,6 +55,7 @@ fn train_resume_and_eval_on_the_sample_bag() {
     let weights = out_dir.join("lite.safetensors");
     let fcooper = out_dir.join("lite_fcooper.safetensors");
     assert!(weights.is_file() && fcooper.is_file());
+    assert!(out_dir.join("stage1.safetensors").is_file());
     // One metrics line per iteration of every stage, all finite.
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(out_dir.join("metrics.jsonl"))
         .unwrap()
@@ -80,6 +81,30 @@ fn train_resume_and_eval_on_the_sample_bag() {
     resumed.push("--resume");
     run(&resumed).unwrap();
     assert_eq!(std::fs::read(&weights).unwrap(), before);
+
+    // A run from these weights without stage 1 writes no stage-1 file.
+    let again = dir.path().join("again");
+    let text = run(&[
+        "train",
+        "--data",
+        bag,
+        "--out-dir",
+        again.to_str().unwrap(),
+        "--init",
+        weights.to_str().unwrap(),
+        "--detect-iters",
+        "0",
+        "--fuse-iters",
+        "1",
+        "--recalibrate-bn",
+        "0",
+        "--fcooper-iters",
+        "0",
+        "--quiet",
+    ])
+    .unwrap();
+    assert!(again.join("lite.safetensors").is_file(), "{text}");
+    assert!(!again.join("stage1.safetensors").exists());
 
     // A corrupt checkpoint position is an error naming the file.
     std::fs::write(out_dir.join("checkpoint.json"), "{not json").unwrap();

@@ -769,7 +769,11 @@ mod tests {
     fn an_untrained_runtime_runs_both_halves_deterministically() {
         let cfg = ModelConfig::lite();
         let rt = Runtime::load(&cfg, None, Device::Cpu, FusionMode::Attention).unwrap();
-        let rt2 = Runtime::load(&cfg, None, Device::Cpu, FusionMode::Attention).unwrap();
+        // The second runtime gets the first one's tensors: `cargo test` runs tests on
+        // threads that share torch's global generator, so two untrained loads are only
+        // identical when nothing else draws random numbers in between.
+        let mut rt2 = Runtime::load(&cfg, None, Device::Cpu, FusionMode::Attention).unwrap();
+        rt2.vs.copy(&rt.vs).unwrap();
         assert_eq!(rt.model_id, "lite-untrained");
         let xyz: Vec<[f32; 3]> = (0..2000)
             .map(|i| {
@@ -832,8 +836,6 @@ mod tests {
                 frames: frames(true, 0, pose(10.0, 0.0, 1.0)),
             },
         ];
-        // (The same runtime twice: `cargo test` runs tests on threads that share
-        // torch's global seed, so two loads are only identical in their own process.)
         let a = rt.fuse_multi_step(&agents, None).unwrap();
         assert_eq!(a, rt.fuse_multi_step(&agents, None).unwrap());
         let mut short = frames(false, 0, p);

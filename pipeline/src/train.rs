@@ -1004,7 +1004,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             }
         }
         pb.finish();
-        v2xpnp_models::weights::save(&vs, &opts.out_dir.join("stage1.safetensors"))?;
+        if opts.detect_iters > 0 {
+            v2xpnp_models::weights::save(&vs, &opts.out_dir.join("stage1.safetensors"))?;
+        }
         pos = Position {
             stage: 3,
             iteration: 0,

@@ -21,7 +21,7 @@ pub struct TrainArgs {
     #[arg(long, num_args = 1.., required = true)]
     pub data: Vec<PathBuf>,
     /// Output directory: `<config>.safetensors`, `<config>_fcooper.safetensors`,
-    /// `stage1.safetensors`, `checkpoint.*`, `metrics.jsonl`.
+    /// `stage1.safetensors` (when stage 1 ran), `checkpoint.*`, `metrics.jsonl`.
     #[arg(long)]
     pub out_dir: PathBuf,
     /// Model configuration YAML (default: the shipped lite config).
