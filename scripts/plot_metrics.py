@@ -68,9 +68,12 @@ def main():
                 if not idx:
                     continue
                 ys = smooth([recs[j][term] for j in idx])
-                pts = []
+                pts, last_x = [], None
                 for j, v in zip(idx, ys):
                     x = ox + PAD + (start + j) / max(total - 1, 1) * (W - 2 * PAD)
+                    if last_x is not None and x - last_x < 0.5:
+                        continue  # at most two points per pixel column
+                    last_x = x
                     y = oy + 20 + (1 - min(v, hi) / hi) * (H - PAD - 20)
                     pts.append(f"{x:.1f},{y:.1f}")
                 key = f"{stage} (multi-step)" if multi else stage
