@@ -307,15 +307,10 @@ impl LinkBytes {
 }
 
 /// What `agent` sends at `t` in multi-step communication: its frames of the step's
-/// slots (the current one present, else `None`), and the bytes of that message.
-fn agent_frames(
-    c: &mut FrameCache<'_>,
-    agent: usize,
-    t: u64,
-) -> Result<Option<(AgentFrames, usize)>> {
+/// slots (`None` when the current one is missing).
+fn agent_frames(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<Option<AgentFrames>> {
     let stamps = slot_stamps(t, c.rt.cfg());
     let mut frames = Vec::with_capacity(stamps.len());
-    let mut maps = Vec::new();
     for &s in &stamps {
         if !c.messages.contains_key(&(agent, s)) {
             c.frame(agent, s)?;
@@ -325,26 +320,59 @@ fn agent_frames(
             };
             c.messages.insert((agent, s), m);
         }
-        frames.push(c.messages[&(agent, s)].as_ref().map(|(stamp, pose, f)| {
-            maps.push(f.shallow_clone());
-            SentFrame {
-                stamp_ns: *stamp,
-                pose: *pose,
-                feature: f.shallow_clone(),
-            }
-        }));
+        frames.push(
+            c.messages[&(agent, s)]
+                .as_ref()
+                .map(|(stamp, pose, f)| SentFrame {
+                    stamp_ns: *stamp,
+                    pose: *pose,
+                    feature: f.shallow_clone(),
+                }),
+        );
     }
     if !matches!(frames.last(), Some(Some(_))) {
         return Ok(None);
     }
-    let bytes = feature_message_bytes(&tch::Tensor::cat(&maps, 0), maps.len() as u32)?;
-    Ok(Some((
-        AgentFrames {
-            agent_type: agent_type(&c.bag.agents[agent]),
-            frames,
-        },
-        bytes,
-    )))
+    Ok(Some(AgentFrames {
+        agent_type: agent_type(&c.bag.agents[agent]),
+        frames,
+    }))
+}
+
+/// Bytes of the one message that carries an agent's present frames.
+fn frames_message_bytes(a: &AgentFrames) -> Result<usize> {
+    let maps: Vec<tch::Tensor> = a
+        .frames
+        .iter()
+        .flatten()
+        .map(|f| f.feature.shallow_clone())
+        .collect();
+    feature_message_bytes(&tch::Tensor::cat(&maps, 0), maps.len() as u32)
+}
+
+/// The link inputs of one step's participants `parts` (the ego first): none when the
+/// ego has none, else the ego's and those of the peers that have one; each peer's
+/// message is counted in `link` (the ego sends nothing).
+fn gather<T>(
+    parts: &[usize],
+    link: &mut LinkBytes,
+    mut get: impl FnMut(usize) -> Result<Option<T>>,
+    bytes: impl Fn(&T) -> Result<usize>,
+) -> Result<Vec<T>> {
+    let mut out = Vec::with_capacity(parts.len());
+    for (i, &a) in parts.iter().enumerate() {
+        match get(a)? {
+            Some(x) => {
+                if i > 0 {
+                    link.add(bytes(&x)?);
+                }
+                out.push(x);
+            }
+            None if i == 0 => return Ok(Vec::new()),
+            None => {}
+        }
+    }
+    Ok(out)
 }
 
 fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
@@ -398,34 +426,24 @@ fn run_method(
                 None => continue,
             },
             Method::V2xpnp | Method::FCooper => {
-                let mut feats = Vec::new();
-                for &a in &parts {
-                    if let Some(f) = agent_feature(c, a, t)? {
-                        if a != ego {
-                            link.add(feature_message_bytes(&f.feature, 1)?);
-                        }
-                        feats.push(f);
-                    } else if a == ego {
-                        break;
-                    }
-                }
+                let feats = gather(
+                    &parts,
+                    link,
+                    |a| agent_feature(c, a, t),
+                    |f| feature_message_bytes(&f.feature, 1),
+                )?;
                 if feats.is_empty() {
                     continue;
                 }
                 rt.fuse(&feats, map)?
             }
             Method::V2xpnpMultiStep => {
-                let mut agents = Vec::new();
-                for &a in &parts {
-                    if let Some((frames, bytes)) = agent_frames(c, a, t)? {
-                        if a != ego {
-                            link.add(bytes);
-                        }
-                        agents.push(frames);
-                    } else if a == ego {
-                        break;
-                    }
-                }
+                let agents = gather(
+                    &parts,
+                    link,
+                    |a| agent_frames(c, a, t),
+                    frames_message_bytes,
+                )?;
                 if agents.is_empty() {
                     continue;
                 }
