@@ -205,3 +205,102 @@ fn missing_or_mismatched_weights_are_errors_naming_the_file() {
         "{err:#}"
     );
 }
+
+#[test]
+fn streamed_training_needs_no_bag_and_checks_its_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("s");
+    let out_s = out_dir.to_str().unwrap();
+    let config = repo().join("models/configs/lite2.yaml");
+    let common = [
+        "train",
+        "--stream",
+        "--stream-densities",
+        "8@2,4@4",
+        "--stream-presets",
+        "vc",
+        "--stream-duration-secs",
+        "2.5",
+        "--config",
+        config.to_str().unwrap(),
+        "--out-dir",
+        out_s,
+        "--quiet",
+    ];
+    // Stage 1 streamed, then stages 3 and 4 on one simulated scene's cached features.
+    let mut args = common.to_vec();
+    args.extend([
+        "--detect-iters",
+        "2",
+        "--stream-scenes",
+        "1",
+        "--fuse-iters",
+        "2",
+        "--fcooper-iters",
+        "1",
+        "--recalibrate-bn",
+        "1",
+    ]);
+    let text = run(&args).unwrap();
+    assert!(text.contains("lite2.safetensors"), "{text}");
+    assert!(out_dir.join("lite2_fcooper.safetensors").is_file());
+    let stages: Vec<String> = std::fs::read_to_string(out_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            assert!(v["loss"].as_f64().unwrap().is_finite(), "{l}");
+            v["stage"].as_str().unwrap().to_string()
+        })
+        .collect();
+    assert_eq!(stages, ["detect", "detect", "fuse", "fuse", "fcooper"]);
+
+    // Bad densities and presets name themselves.
+    for (flag, value) in [
+        ("--stream-densities", "16@0"),
+        ("--stream-presets", "nowhere"),
+    ] {
+        let mut bad = common.to_vec();
+        bad.extend([flag, value, "--detect-iters", "1"]);
+        let err = format!("{:#}", run(&bad).unwrap_err());
+        assert!(err.contains(flag) && err.contains(value), "{err}");
+    }
+}
+
+#[test]
+fn eval_scores_against_what_the_ego_sees_and_writes_the_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = repo().join("bags/sample_vc.mcap");
+    let bag = bag.to_str().unwrap();
+    let mut truth = Vec::new();
+    for gt in ["mode", "ego"] {
+        let path = dir.path().join(format!("cal_{gt}.json"));
+        let text = run(&[
+            "eval",
+            "--data",
+            bag,
+            "--methods",
+            "no_fusion",
+            "--gt",
+            gt,
+            "--calibration",
+            path.to_str().unwrap(),
+            "--quiet",
+        ])
+        .unwrap();
+        assert!(text.contains("Score calibration"), "{text}");
+        let cal: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let c = &cal["vc"]["no_fusion"];
+        let bins = c["bins"].as_array().unwrap();
+        assert_eq!(bins.len(), 10);
+        let binned: u64 = bins.iter().map(|b| b["detections"].as_u64().unwrap()).sum();
+        assert_eq!(binned, c["detections"].as_u64().unwrap());
+        assert!(binned > 0, "{c}");
+        truth.push(c["ground_truth"].as_u64().unwrap());
+    }
+    // The peers of the sample see objects the ego does not.
+    assert!(truth[1] > 0 && truth[1] < truth[0], "{truth:?}");
+    let err = run(&["eval", "--data", bag, "--gt", "peers", "--quiet"]).unwrap_err();
+    assert!(format!("{err:#}").contains("--gt peers"), "{err:#}");
+}

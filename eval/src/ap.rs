@@ -108,6 +108,46 @@ pub fn voc_average_precision(recall: &[f64], precision: &[f64]) -> f64 {
         .sum()
 }
 
+/// One score bin of [`ApAccumulator::reliability`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ReliabilityBin {
+    /// Lower score bound (inclusive).
+    pub lo: f64,
+    /// Upper score bound (exclusive, but for the last bin).
+    pub hi: f64,
+    /// Detections in the bin.
+    pub detections: usize,
+    /// True positives among them.
+    pub true_positives: usize,
+    /// Sum of their scores (mean = sum / detections).
+    pub score_sum: f64,
+}
+
+impl ReliabilityBin {
+    /// Share of true positives, `None` for an empty bin.
+    pub fn precision(&self) -> Option<f64> {
+        (self.detections > 0).then(|| self.true_positives as f64 / self.detections as f64)
+    }
+
+    /// Mean score, `None` for an empty bin.
+    pub fn mean_score(&self) -> Option<f64> {
+        (self.detections > 0).then(|| self.score_sum / self.detections as f64)
+    }
+}
+
+/// Expected calibration error of reliability bins: the detection-weighted mean of
+/// `|precision - mean score|` (0 for a calibrated detector; `None` without
+/// detections).
+pub fn expected_calibration_error(bins: &[ReliabilityBin]) -> Option<f64> {
+    let n: usize = bins.iter().map(|b| b.detections).sum();
+    (n > 0).then(|| {
+        bins.iter()
+            .filter_map(|b| Some((b.precision()? - b.mean_score()?).abs() * b.detections as f64))
+            .sum::<f64>()
+            / n as f64
+    })
+}
+
 /// Accumulates the true and false positives of many frames at one IoU threshold.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ApAccumulator {
@@ -196,6 +236,33 @@ impl ApAccumulator {
         PrCurve { recall, precision }
     }
 
+    /// Reliability of the scores: the detections binned by score into `bins` equal
+    /// bins over `[0, 1]` (a score of 1 in the last), each with its count and true
+    /// positives at this accumulator's IoU. A calibrated detector's share of true
+    /// positives in a bin equals the bin's mean score.
+    pub fn reliability(&self, bins: usize) -> Vec<ReliabilityBin> {
+        let bins = bins.max(1);
+        let mut out: Vec<ReliabilityBin> = (0..bins)
+            .map(|i| ReliabilityBin {
+                lo: i as f64 / bins as f64,
+                hi: (i + 1) as f64 / bins as f64,
+                detections: 0,
+                true_positives: 0,
+                score_sum: 0.0,
+            })
+            .collect();
+        for &(score, tp) in &self.scored {
+            if !score.is_finite() {
+                continue;
+            }
+            let i = ((score.clamp(0.0, 1.0) * bins as f64) as usize).min(bins - 1);
+            out[i].detections += 1;
+            out[i].true_positives += usize::from(tp);
+            out[i].score_sum += score;
+        }
+        out
+    }
+
     /// All-point interpolated AP in `[0, 1]`; `None` without ground truth (AP is
     /// undefined there). No detections at all give 0.
     pub fn average_precision(&self) -> Option<f64> {
@@ -210,6 +277,38 @@ impl ApAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reliability_bins_count_scores_and_true_positives() {
+        let mut acc = ApAccumulator::new(0.5);
+        let gt = [unit(0.0, 0.0), unit(10.0, 0.0)];
+        // A hit at 0.95, its duplicate at 0.9 (a false positive), a hit at 0.35 and a
+        // miss at 0.32.
+        acc.add_frame(
+            &[
+                unit(0.0, 0.0),
+                unit(0.1, 0.0),
+                unit(10.0, 0.0),
+                unit(50.0, 0.0),
+            ],
+            &[0.95, 0.9, 0.35, 0.32],
+            &gt,
+        );
+        let bins = acc.reliability(10);
+        assert_eq!(bins.len(), 10);
+        assert_eq!((bins[9].detections, bins[9].true_positives), (2, 1));
+        assert_eq!((bins[3].detections, bins[3].true_positives), (2, 1));
+        assert_eq!(bins[9].precision(), Some(0.5));
+        assert!((bins[9].mean_score().unwrap() - 0.925).abs() < 1e-12);
+        assert_eq!(bins[0].precision(), None);
+        // |0.5 - 0.925| and |0.5 - 0.335|, two detections each.
+        let ece = expected_calibration_error(&bins).unwrap();
+        assert!((ece - (0.425 + 0.165) / 2.0).abs() < 1e-12, "{ece}");
+        assert_eq!(
+            expected_calibration_error(&ApAccumulator::new(0.5).reliability(4)),
+            None
+        );
+    }
 
     fn unit(x: f64, y: f64) -> Box2 {
         Box2::new([x, y], 2.0, 2.0, 0.0)

@@ -52,15 +52,15 @@ pub mod prediction;
 pub mod range;
 pub mod report;
 
-pub use ap::{ApAccumulator, AP_IOU_THRESHOLDS};
+pub use ap::{expected_calibration_error, ApAccumulator, ReliabilityBin, AP_IOU_THRESHOLDS};
 pub use epa::{EpaAccumulator, EpaConfig};
 pub use iou::{iou, iou_matrix, Box2};
 pub use object::{ClassFilter, ClassId, Detection, GroundTruthBox, AUTOWARE_VEHICLE_CLASSES};
 pub use prediction::{PredictionAccumulator, PredictionConfig};
 pub use range::{isometry2_from_3d, isometry_from_xy_yaw, EvalRange, RangeRule};
 pub use report::{
-    parse_json_report, CollabMode, EvalConfig, EvalCounts, Evaluator, JsonReport, MethodInfo,
-    MethodResult, Metrics, Report,
+    parse_json_report, Calibration, CollabMode, EvalConfig, EvalCounts, Evaluator, JsonReport,
+    MethodInfo, MethodResult, Metrics, Report,
 };
 
 /// Errors of this crate.

@@ -17,7 +17,10 @@ use nalgebra::Isometry2;
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Serialize, Serializer};
 
-use crate::ap::{greedy_match_in_order, score_order, ApAccumulator, AP_IOU_THRESHOLDS};
+use crate::ap::{
+    expected_calibration_error, greedy_match_in_order, score_order, ApAccumulator, ReliabilityBin,
+    AP_IOU_THRESHOLDS,
+};
 use crate::epa::{EpaAccumulator, EpaConfig};
 use crate::iou::{iou_matrix, Box2};
 use crate::object::{ClassFilter, Detection, GroundTruthBox};
@@ -99,6 +102,24 @@ pub struct Evaluator {
     epa: EpaAccumulator,
     frames: usize,
     detections: usize,
+    duplicates: usize,
+}
+
+/// How far scores are from meaning "probability of a true positive", and how many
+/// detections repeat an object already found ([`Evaluator::calibration`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Calibration {
+    /// Ten score bins over `[0, 1]`, true positives at IoU 0.5.
+    pub bins: Vec<ReliabilityBin>,
+    /// Expected calibration error over the bins (`None` without detections).
+    pub ece: Option<f64>,
+    /// Detections.
+    pub detections: usize,
+    /// Ground-truth objects.
+    pub ground_truth: usize,
+    /// False positives at IoU 0.5 that overlap (IoU >= 0.5) an object a higher-scoring
+    /// detection already matched: boxes NMS left twice on one object.
+    pub duplicates: usize,
 }
 
 fn finite2(p: [f64; 2]) -> bool {
@@ -119,6 +140,7 @@ impl Evaluator {
             epa: EpaAccumulator::default(),
             frames: 0,
             detections: 0,
+            duplicates: 0,
         }
     }
 
@@ -215,6 +237,14 @@ impl Evaluator {
         for acc in &mut self.ap {
             acc.add_frame_ious(&ious, &scores);
         }
+        let matched = greedy_match_in_order(&ious, &score_order(&scores), AP_IOU_THRESHOLDS[1]);
+        self.duplicates += matched
+            .iter()
+            .enumerate()
+            .filter(|(d, m)| {
+                m.is_none() && (0..ious.ncols()).any(|g| ious[(*d, g)] >= AP_IOU_THRESHOLDS[1])
+            })
+            .count();
 
         let pc = &self.cfg.prediction;
         let order: Vec<usize> = score_order(&scores)
@@ -271,7 +301,20 @@ impl Evaluator {
         self.epa.merge(&other.epa);
         self.frames += other.frames;
         self.detections += other.detections;
+        self.duplicates += other.duplicates;
         Ok(())
+    }
+
+    /// Score reliability at IoU 0.5 (ten bins) and duplicate detections so far.
+    pub fn calibration(&self) -> Calibration {
+        let bins = self.ap[1].reliability(10);
+        Calibration {
+            ece: expected_calibration_error(&bins),
+            bins,
+            detections: self.ap[1].num_detections(),
+            ground_truth: self.ap[1].num_gt(),
+            duplicates: self.duplicates,
+        }
     }
 
     /// The metrics so far.

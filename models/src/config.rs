@@ -225,6 +225,14 @@ pub struct AnchorConfig {
     pub pos_iou: f64,
     /// IoU below which an anchor is negative (0.45).
     pub neg_iou: f64,
+    /// Centre-based positives on top of the IoU rule (absent: IoU only, as OpenCOOD).
+    /// The anchors of every cell whose centre lies within this distance of a box's
+    /// centre (and always of the cell holding it) are positive for that box when their
+    /// rotation is the closest to its heading (modulo 180 degrees). On a coarse grid
+    /// (1.6 m cells) the IoU rule leaves about one positive per car and none for long
+    /// vehicles or cars at 45 degrees; this keeps 1-4 per object whatever its size.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center_radius_m: Option<f64>,
 }
 
 impl AnchorConfig {
@@ -366,6 +374,13 @@ impl ModelConfig {
         }
         if self.anchors.per_cell() == 0 {
             return Err("anchors: need at least one size and one rotation".into());
+        }
+        if let Some(r) = self.anchors.center_radius_m {
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(format!(
+                    "anchors: center_radius_m {r} must be a finite distance >= 0"
+                ));
+            }
         }
         Ok(())
     }

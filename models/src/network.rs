@@ -293,6 +293,12 @@ impl EgoFusion {
         &self.decompressor
     }
 
+    /// The detection and prediction heads (training's detector-only stage 1 runs
+    /// them straight on the backbone's map, which has the same shape).
+    pub fn heads(&self) -> &Heads {
+        &self.heads
+    }
+
     /// Multi-agent fusion of maps already in the ego's grid, then the map branch.
     ///
     /// # Shapes

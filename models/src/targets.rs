@@ -12,6 +12,12 @@
 //! - `0` (negative): best IoU `< neg_iou` (anchors far from every box included);
 //! - `-1` (ignored): in between.
 //!
+//! With `center_radius_m` set, a box also makes positive the anchors of every cell
+//! whose centre lies within that distance of the box centre (always including the
+//! cell that holds the centre) whose rotation is the closest to the box heading
+//! modulo 180 degrees (both rotations when they are within 0.15 rad of each other's
+//! distance); an anchor claimed by two boxes goes to the one with the nearer centre.
+//!
 //! Boxes that are not proper (non-finite or non-positive size) are ignored.
 //!
 //! For positives: `reg` is [`crate::box_coder::encode_box`] of the matched box on the
@@ -215,6 +221,12 @@ pub fn assign(
         labels[k] = 1;
         matched[k] = j as i64;
     }
+    if let Some(radius) = cfg.center_radius_m {
+        for (k, j) in center_positives(anchors, &gt, radius, &cfg.rotations_deg, cfg.sizes.len()) {
+            labels[k] = 1;
+            matched[k] = j as i64;
+        }
+    }
 
     let mut reg = vec![0f32; k_total * 7];
     let mut traj = vec![0f32; k_total * steps * 2];
@@ -246,6 +258,80 @@ pub fn assign(
         traj_valid: Tensor::f_from_slice(&traj_valid)?.f_reshape([k, t])?,
         matched_gt: Tensor::f_from_slice(&matched)?,
     })
+}
+
+/// `|a|` of an angle folded to `[-pi/2, pi/2)`: how far a heading is from an anchor
+/// rotation when a box and its 180-degree turn are the same box.
+fn half_turn_distance(a: f64) -> f64 {
+    let pi = std::f64::consts::PI;
+    ((a + pi / 2.0).rem_euclid(pi) - pi / 2.0).abs()
+}
+
+/// The centre rule of [`assign`]: `(anchor, box)` pairs, each anchor once (the box
+/// with the nearer centre wins).
+fn center_positives(
+    anchors: &Anchors,
+    gt: &[[f32; 7]],
+    radius: f64,
+    rotations_deg: &[f64],
+    sizes: usize,
+) -> Vec<(usize, usize)> {
+    let (_, rows, cols) = anchors.dims();
+    let (x0, y0) = anchors.origin();
+    let res = anchors.res_m();
+    let rotations: Vec<f64> = rotations_deg.iter().map(|r| r.to_radians()).collect();
+    let mut claim: std::collections::HashMap<usize, (f64, usize)> =
+        std::collections::HashMap::new();
+    for (j, g) in gt.iter().enumerate() {
+        let (cx, cy, yaw) = (f64::from(g[0]), f64::from(g[1]), f64::from(g[6]));
+        let proper = g.iter().all(|v| v.is_finite()) && g[3] > 0.0 && g[4] > 0.0 && g[5] > 0.0;
+        if !proper {
+            continue;
+        }
+        let home = (((cx - x0) / res).floor(), ((cy - y0) / res).floor());
+        let dist: Vec<f64> = rotations
+            .iter()
+            .map(|r| half_turn_distance(yaw - r))
+            .collect();
+        let best = dist.iter().copied().fold(f64::INFINITY, f64::min);
+        let reach = (radius / res).ceil() + 1.0;
+        let (c_lo, c_hi) = (
+            (home.0 - reach).max(0.0),
+            (home.0 + reach).min(cols as f64 - 1.0),
+        );
+        let (r_lo, r_hi) = (
+            (home.1 - reach).max(0.0),
+            (home.1 + reach).min(rows as f64 - 1.0),
+        );
+        if c_hi < c_lo || r_hi < r_lo {
+            continue;
+        }
+        for r in (r_lo as usize)..=(r_hi as usize) {
+            for c in (c_lo as usize)..=(c_hi as usize) {
+                let (px, py) = (x0 + (c as f64 + 0.5) * res, y0 + (r as f64 + 0.5) * res);
+                let d = (px - cx).hypot(py - cy);
+                let is_home = (c as f64, r as f64) == home;
+                if d > radius && !is_home {
+                    continue;
+                }
+                for s in 0..sizes {
+                    for (ri, dr) in dist.iter().enumerate() {
+                        if *dr > best + 0.15 {
+                            continue;
+                        }
+                        let k = anchors.index(s * rotations.len() + ri, r, c);
+                        let e = claim.entry(k).or_insert((d, j));
+                        if d < e.0 {
+                            *e = (d, j);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let mut out: Vec<(usize, usize)> = claim.into_iter().map(|(k, (_, j))| (k, j)).collect();
+    out.sort_unstable();
+    out
 }
 
 #[cfg(test)]
@@ -401,5 +487,76 @@ mod tests {
             t.matched_gt.int64_value(&[anchors.index(0, 0, 0) as i64]),
             1
         );
+    }
+
+    #[test]
+    fn the_centre_rule_gives_a_long_or_turned_box_several_positives() {
+        let (anchors, mut cfg) = setup();
+        // A bus of 12 m at 45 degrees centred on a cell corner: the IoU rule finds
+        // only its forced best anchor(s).
+        let bus = [
+            5.0f32,
+            0.0,
+            -1.0,
+            12.0,
+            2.5,
+            3.0,
+            std::f32::consts::FRAC_PI_4,
+        ];
+        let (boxes, fut, val) = gt(&[bus], &[[0.0, 0.0]], &[true]);
+        let by_iou = assign(&anchors, &boxes, &fut, &val, &cfg).unwrap();
+        cfg.center_radius_m = Some(0.8);
+        let by_centre = assign(&anchors, &boxes, &fut, &val, &cfg).unwrap();
+        // 1 m cells: the four cells around (5, 0), both rotations (45 degrees is as
+        // far from 0 as from 90), all matched to the bus.
+        assert!(by_centre.num_positive() >= 8);
+        assert!(by_centre.num_positive() > by_iou.num_positive());
+        for (r, c) in [(3, 4), (3, 5), (4, 4), (4, 5)] {
+            for a in 0..2 {
+                let k = anchors.index(a, r, c) as i64;
+                assert_eq!(
+                    by_centre.labels.int64_value(&[k]),
+                    1,
+                    "cell {r},{c} anchor {a}"
+                );
+                assert_eq!(by_centre.matched_gt.int64_value(&[k]), 0);
+            }
+        }
+        // A car heading along x (or against it) takes the 0-degree anchors only, and a
+        // radius of 0 still keeps the cell holding its centre.
+        cfg.center_radius_m = Some(0.0);
+        let car = [5.5f32, 0.5, -1.0, 3.9, 1.6, 1.56, std::f32::consts::PI];
+        let (boxes, fut, val) = gt(&[car], &[[0.0, 0.0]], &[true]);
+        let t = assign(&anchors, &boxes, &fut, &val, &cfg).unwrap();
+        assert_eq!(t.labels.int64_value(&[anchors.index(0, 4, 5) as i64]), 1);
+        assert_eq!(t.labels.int64_value(&[anchors.index(1, 4, 5) as i64]), 0);
+    }
+
+    #[test]
+    fn with_two_boxes_the_nearer_centre_wins_an_anchor() {
+        let (anchors, mut cfg) = setup();
+        cfg.center_radius_m = Some(1.6);
+        let a = [4.6f32, 0.5, -1.0, 3.9, 1.6, 1.56, 0.0];
+        let b = [6.4f32, 0.5, -1.0, 3.9, 1.6, 1.56, 0.0];
+        let (boxes, fut, val) = gt(&[a, b], &[[0.0, 0.0]; 2], &[true, true]);
+        let t = assign(&anchors, &boxes, &fut, &val, &cfg).unwrap();
+        // Cell (4, 4) has its centre at (4.5, 0.5): nearer a; (4, 6) at (6.5, 0.5): b.
+        assert_eq!(
+            t.matched_gt.int64_value(&[anchors.index(0, 4, 4) as i64]),
+            0
+        );
+        assert_eq!(
+            t.matched_gt.int64_value(&[anchors.index(0, 4, 6) as i64]),
+            1
+        );
+    }
+
+    #[test]
+    fn half_turn_distance_folds_headings() {
+        let pi = std::f64::consts::PI;
+        assert!(half_turn_distance(0.0).abs() < 1e-12);
+        assert!(half_turn_distance(pi).abs() < 1e-12);
+        assert!((half_turn_distance(pi / 2.0 - 0.1) - (pi / 2.0 - 0.1)).abs() < 1e-12);
+        assert!((half_turn_distance(-0.3) - 0.3).abs() < 1e-12);
     }
 }

@@ -32,7 +32,7 @@ use v2xpnp_models::runtime::{
 use v2xpnp_models::ModelConfig;
 
 use crate::scene::{agent_type, map_polylines, Mode, ModelSweep};
-use crate::scoring::{score_steps_with, ScoredStep};
+use crate::scoring::{score_steps_visible, ScoredStep, Visibility};
 
 /// The methods of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -111,6 +111,8 @@ pub struct EvalOptions {
     pub methods: Vec<Method>,
     /// Metric settings (EPA's score threshold among them).
     pub eval_config: EvalConfig,
+    /// Ground truth scored against: seen by the mode's agents, or by the ego alone.
+    pub visibility: Visibility,
     /// Hide the progress bar.
     pub quiet: bool,
 }
@@ -571,15 +573,23 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                 evals
                     .entry((mode, method))
                     .or_insert_with(|| Evaluator::new(opts.eval_config.clone()))
-                    .merge(&score_steps_with(bag, &steps, mode, &opts.eval_config)?)?;
+                    .merge(&score_steps_visible(
+                        bag,
+                        &steps,
+                        mode,
+                        &opts.eval_config,
+                        opts.visibility,
+                    )?)?;
             }
         }
     }
     let mut report = Report::new();
+    let mut calibration = Vec::new();
     for &mode in &opts.modes {
         for &method in &opts.methods {
             if let Some(e) = evals.get(&(mode, method)) {
                 report.insert(collab(mode), method.info(), e.metrics());
+                calibration.push((mode, method.key().to_string(), e.calibration()));
             }
         }
     }
@@ -594,7 +604,11 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
             ));
         }
     }
-    Ok(Evaluation { report, bytes })
+    Ok(Evaluation {
+        report,
+        bytes,
+        calibration,
+    })
 }
 
 /// What `evaluate` measured.
@@ -604,9 +618,42 @@ pub struct Evaluation {
     pub report: Report,
     /// Bytes per peer message per mode and method.
     pub bytes: Vec<(Mode, String, LinkBytes)>,
+    /// Score reliability and duplicates per mode and method.
+    pub calibration: Vec<(Mode, String, v2xpnp_eval::Calibration)>,
 }
 
 impl Evaluation {
+    /// A Markdown table of the scores' calibration: expected calibration error at IoU
+    /// 0.5 and duplicate detections per 100 ground-truth objects.
+    pub fn calibration_table(&self) -> String {
+        let mut out = String::from(
+            "| Mode | Method | detections | ECE | duplicates per 100 objects |\n|---|---|---:|---:|---:|\n",
+        );
+        for (mode, method, c) in &self.calibration {
+            out.push_str(&format!(
+                "| {} | {} | {} | {} | {:.1} |\n",
+                mode.label(),
+                method,
+                c.detections,
+                c.ece.map_or("-".to_string(), |e| format!("{e:.3}")),
+                100.0 * c.duplicates as f64 / c.ground_truth.max(1) as f64
+            ));
+        }
+        out
+    }
+
+    /// The calibration as JSON: `mode -> method -> Calibration`.
+    pub fn calibration_json(&self) -> Result<String> {
+        let mut map: std::collections::BTreeMap<&str, std::collections::BTreeMap<&str, _>> =
+            std::collections::BTreeMap::new();
+        for (mode, method, c) in &self.calibration {
+            map.entry(mode.name())
+                .or_default()
+                .insert(method.as_str(), c);
+        }
+        Ok(serde_json::to_string_pretty(&map)?)
+    }
+
     /// A Markdown table of the bytes each peer sends per step.
     pub fn bytes_table(&self) -> String {
         let mut out = String::from(

@@ -6,8 +6,12 @@
 //!   tests).
 //! - [`train`]: the staged schedule behind `v2xpnp train`.
 //! - [`evaluate`]: the methods behind `v2xpnp eval`.
+//! - [`protocol`]: the disjoint train / validation / test seeds.
+//! - [`stream`]: training sweeps straight from the simulator (no bags).
 
 pub mod evaluate;
+pub mod protocol;
 pub mod scene;
 pub mod scoring;
+pub mod stream;
 pub mod train;

@@ -84,6 +84,16 @@ pub fn score_steps(bag: &ScenarioBag, steps: &[ScoredStep], mode: Mode) -> Resul
     score_steps_with(bag, steps, mode, &EvalConfig::default())
 }
 
+/// Which ground-truth objects a step is scored against.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Visibility {
+    /// Seen by at least one agent of the collaboration mode (the paper's rule).
+    #[default]
+    Mode,
+    /// Seen by the ego itself (single-agent detection quality).
+    Ego,
+}
+
 /// Adds every step to a fresh evaluator with `config`.
 pub fn score_steps_with(
     bag: &ScenarioBag,
@@ -91,13 +101,28 @@ pub fn score_steps_with(
     mode: Mode,
     config: &EvalConfig,
 ) -> Result<Evaluator> {
+    score_steps_visible(bag, steps, mode, config, Visibility::Mode)
+}
+
+/// Adds every step to a fresh evaluator with `config`, against the objects
+/// `visibility` selects.
+pub fn score_steps_visible(
+    bag: &ScenarioBag,
+    steps: &[ScoredStep],
+    mode: Mode,
+    config: &EvalConfig,
+    visibility: Visibility,
+) -> Result<Evaluator> {
     let (ego, participants) = mode
         .participants(bag)
         .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
-    let names: Vec<&str> = participants
-        .iter()
-        .map(|&i| bag.agents[i].name.as_str())
-        .collect();
+    let names: Vec<&str> = match visibility {
+        Visibility::Mode => participants
+            .iter()
+            .map(|&i| bag.agents[i].name.as_str())
+            .collect(),
+        Visibility::Ego => vec![bag.agents[ego].name.as_str()],
+    };
     let cfg = SampleConfig::default();
     let mut eval = Evaluator::new(config.clone());
     let range = EvalRange::default();

@@ -36,7 +36,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
-use v2xpnp_data::{SampleConfig, ScenarioBag};
+use v2xpnp_data::{GtObject, SampleConfig, ScenarioBag};
 use v2xpnp_models::anchors::Anchors;
 use v2xpnp_models::compress::LinkPath;
 use v2xpnp_models::loss::Loss;
@@ -50,6 +50,7 @@ use v2xpnp_models::ModelConfig;
 use crate::scene::{
     agent_type, grid_truth, map_polylines, polylines_in, GridTruth, ModelSweep, Rng,
 };
+use crate::stream::{SimStream, StreamConfig};
 
 /// Everything `v2xpnp train` needs.
 #[derive(Debug, Clone)]
@@ -64,6 +65,19 @@ pub struct TrainOptions {
     pub device: Device,
     /// Seed of initialisation, shuffling and augmentation.
     pub seed: u64,
+    /// The simulator stream's settings (presets, densities), for `stream_detect` and
+    /// `stream_scenes`; `None` uses [`StreamConfig::default`].
+    pub stream: Option<StreamConfig>,
+    /// Stage 1 takes its sweeps from the simulator stream instead of the bags
+    /// (fresh scenes, every density of the stream); the bags feed stages 2-4.
+    pub stream_detect: bool,
+    /// Scenes simulated for stages 2-4 on top of the bags (the stream's presets and
+    /// densities; their frozen features cached like the bags').
+    pub stream_scenes: usize,
+    /// Stage 1 trains the pillar net, backbone and heads alone (the backbone's map
+    /// straight into the heads, PointPillars), several times faster per sweep than
+    /// the whole single-agent network; stage 3 then trains what lies between.
+    pub detect_heads_only: bool,
     /// Stage 1 iterations.
     pub detect_iters: usize,
     /// Stage 1 sweeps per batch.
@@ -228,6 +242,37 @@ impl Scenes {
     }
 }
 
+/// What stages 3 and 4 need of a scene besides the cached features: its agents,
+/// its map and the ground truth at every step stamp.
+struct SceneMeta {
+    agents: Vec<v2xpnp_data::AgentMeta>,
+    map: Option<Vec<MapPolyline>>,
+    objects: HashMap<u64, Vec<GtObject>>,
+}
+
+/// The scenes of the cached steps (bags first, then streamed scenes), by index.
+type Metas = Arc<Vec<SceneMeta>>;
+
+fn bag_metas(scenes: &Scenes, steps: &[(usize, u64)]) -> Vec<SceneMeta> {
+    let cfg = SampleConfig::default();
+    let mut metas: Vec<SceneMeta> = scenes
+        .bags
+        .iter()
+        .zip(&scenes.maps)
+        .map(|(bag, map)| SceneMeta {
+            agents: bag.agents.clone(),
+            map: map.clone(),
+            objects: HashMap::new(),
+        })
+        .collect();
+    for &(b, t) in steps {
+        metas[b]
+            .objects
+            .insert(t, scenes.bags[b].objects_at(t, &cfg));
+    }
+    metas
+}
+
 /// Stage 1 items: every agent's sweep at every ego sweep stamp that has ground truth.
 fn detect_items(scenes: &Scenes) -> Vec<SweepKey> {
     let cfg = SampleConfig::default();
@@ -245,48 +290,128 @@ fn detect_items(scenes: &Scenes) -> Vec<SweepKey> {
     items
 }
 
+/// One stage-1 sweep before augmentation: the sweep, the frame's objects, the
+/// agent's name and the scenario's map.
+type DetectSweep = (
+    ModelSweep,
+    Arc<Vec<GtObject>>,
+    String,
+    Option<Arc<Vec<MapPolyline>>>,
+);
+
+/// Where stage 1 takes its sweeps: the bags' sweeps in shuffled epochs, or the
+/// simulator stream.
+enum DetectData {
+    Bags {
+        scenes: Scenes,
+        maps: Vec<Option<Arc<Vec<MapPolyline>>>>,
+        items: Vec<SweepKey>,
+        order: Vec<usize>,
+        cursor: usize,
+    },
+    Stream(Box<SimStream>),
+}
+
+impl DetectData {
+    fn next(&mut self, rng: &mut Rng, sample_cfg: &SampleConfig) -> Result<Option<DetectSweep>> {
+        match self {
+            Self::Bags {
+                scenes,
+                maps,
+                items,
+                order,
+                cursor,
+            } => {
+                if *cursor >= order.len() {
+                    rng.shuffle(order);
+                    *cursor = 0;
+                }
+                let (b, a, t) = items[order[*cursor]];
+                *cursor += 1;
+                let bag = &scenes.bags[b];
+                let Some(raw) = bag.sweep(a, t)? else {
+                    return Ok(None);
+                };
+                Ok(Some((
+                    ModelSweep::from_sweep(&raw),
+                    Arc::new(bag.objects_at(t, sample_cfg)),
+                    bag.agents[a].name.clone(),
+                    maps[b].clone(),
+                )))
+            }
+            Self::Stream(stream) => {
+                let s = stream.next_sweep()?;
+                Ok(Some((s.sweep, s.objects, s.agent, Some(s.map))))
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn spawn_detect_loader(
     paths: Vec<PathBuf>,
+    stream: Option<StreamConfig>,
     cfg: ModelConfig,
     batch: usize,
     iters: usize,
     start: usize,
     seed: u64,
 ) -> Result<(Receiver<Result<DetectBatch>>, usize)> {
-    let scenes = Scenes::open(&paths)?;
-    let items = detect_items(&scenes);
-    if items.is_empty() {
-        bail!("the training bags have no sweeps with ground truth");
+    let mut rng = Rng::new(seed ^ 0xde7ec7);
+    if start >= iters {
+        // Nothing left to train in stage 1: no data to open.
+        let (_, rx) = sync_channel(1);
+        return Ok((rx, 0));
     }
-    let n_items = items.len();
+    let (mut data, n_items) = match stream {
+        Some(sc) => {
+            // A resumed run streams on from a stream of its own position.
+            let s = SimStream::new(sc, seed ^ (start as u64).wrapping_mul(0x9e37_79b9))?;
+            (DetectData::Stream(Box::new(s)), 0)
+        }
+        None => {
+            let scenes = Scenes::open(&paths)?;
+            let items = detect_items(&scenes);
+            if items.is_empty() {
+                bail!("the training bags have no sweeps with ground truth");
+            }
+            let n = items.len();
+            let mut order: Vec<usize> = (0..n).collect();
+            rng.shuffle(&mut order);
+            let cursor = (start * batch) % n;
+            let maps = scenes
+                .maps
+                .iter()
+                .map(|m| m.clone().map(Arc::new))
+                .collect();
+            (
+                DetectData::Bags {
+                    scenes,
+                    maps,
+                    items,
+                    order,
+                    cursor,
+                },
+                n,
+            )
+        }
+    };
     let (tx, rx) = sync_channel(4);
     std::thread::spawn(move || {
         let voxelizer = Voxelizer::new(&cfg.grid, &cfg.pillars);
         let anchors = Anchors::new(&cfg.anchors, &cfg.grid);
         let sample_cfg = SampleConfig::default();
-        let mut rng = Rng::new(seed ^ 0xde7ec7);
-        let mut order: Vec<usize> = (0..items.len()).collect();
-        rng.shuffle(&mut order);
-        let mut cursor = (start * batch) % order.len();
         for _ in start..iters {
             let mut make = || -> Result<DetectBatch> {
                 let mut pillars = Vec::with_capacity(batch);
                 let mut targets = Vec::with_capacity(batch);
                 let mut maps = Vec::with_capacity(batch);
                 while pillars.len() < batch {
-                    if cursor >= order.len() {
-                        rng.shuffle(&mut order);
-                        cursor = 0;
-                    }
-                    let key = items[order[cursor]];
-                    cursor += 1;
-                    let (b, a, t) = key;
-                    let bag = &scenes.bags[b];
-                    let Some(raw) = bag.sweep(a, t)? else {
+                    let Some((mut s, objects, name, map)) = data.next(&mut rng, &sample_cfg)?
+                    else {
                         continue;
                     };
                     // Augmentation: rotate the model frame, mirror at random.
-                    let mut s = ModelSweep::from_sweep(&raw);
                     let theta = rng.range(-0.5, 0.5);
                     let mirror = rng.uniform() < 0.5;
                     let mut frame = s.pose;
@@ -300,11 +425,15 @@ fn spawn_detect_loader(
                     }
                     s.xyz_m = xyz;
                     s.intensity = inten;
-                    let name = bag.agents[a].name.as_str();
-                    let objects = bag.objects_at(t, &sample_cfg);
+                    let name = name.as_str();
                     let gt = grid_truth(&objects, &frame, &cfg.grid, name, &[name], mirror);
                     targets.push(targets_of(&anchors, &gt, &cfg)?);
-                    maps.push(map_batch(&cfg, scenes.maps[b].as_deref(), &frame, mirror)?);
+                    maps.push(map_batch(
+                        &cfg,
+                        map.as_deref().map(Vec::as_slice),
+                        &frame,
+                        mirror,
+                    )?);
                     pillars.push(voxelizer.voxelize(&s.xyz_m, &s.intensity)?);
                 }
                 let map = if maps.iter().all(Option::is_some) {
@@ -467,9 +596,58 @@ fn build_cache(
     Ok((cache, steps))
 }
 
+/// Simulates `count` fresh scenes at the step rate and encodes every agent's sweep
+/// at every step stamp with the frozen pillar net and backbone (the only thing kept
+/// of a sweep): the streamed counterpart of [`build_cache`]. Scene indices start at
+/// `first`.
+fn build_stream_cache(
+    net: &V2xpnp,
+    stream_cfg: &StreamConfig,
+    cfg: &ModelConfig,
+    count: usize,
+    first: usize,
+    seed: u64,
+    quiet: bool,
+) -> Result<(FeatureCache, Vec<(usize, u64)>, Vec<SceneMeta>)> {
+    let mut stream = SimStream::new(stream_cfg.clone(), seed ^ 0x57a6e3)?;
+    let t_frames = cfg.temporal.history_frames;
+    let pb = progress(count, 0, "sim+cache", quiet);
+    let mut cache = HashMap::new();
+    let mut steps = Vec::new();
+    let mut metas = Vec::with_capacity(count);
+    for i in 0..count {
+        let scene = stream.step_scenario(cfg.temporal.frame_period_secs)?;
+        let b = first + i;
+        let mut objects = HashMap::new();
+        for (k, &index) in scene.frames.iter().enumerate() {
+            let t = scene.stamp_ns(index);
+            let (objs, sweeps) = scene.cast(index)?;
+            for (a, (_, s)) in sweeps.iter().enumerate() {
+                let bev = tch::no_grad(|| net.agent.encode_sweep(&s.xyz_m, &s.intensity, false))?
+                    .squeeze_dim(0)
+                    .to_kind(Kind::Half)
+                    .to_device(Device::Cpu);
+                cache.insert((b, a, t), (s.pose, bev));
+            }
+            if k + 1 >= t_frames && !objs.is_empty() {
+                steps.push((b, t));
+                objects.insert(t, objs);
+            }
+        }
+        metas.push(SceneMeta {
+            agents: scene.agents,
+            map: Some(scene.map.as_ref().clone()),
+            objects,
+        });
+        pb.inc(1);
+    }
+    pb.finish();
+    Ok((cache, steps, metas))
+}
+
 #[allow(clippy::too_many_arguments)]
 fn spawn_fuse_loader(
-    paths: Vec<PathBuf>,
+    metas: Metas,
     cfg: ModelConfig,
     steps: Vec<(usize, u64)>,
     poses: Arc<HashMap<SweepKey, Pose2>>,
@@ -479,11 +657,9 @@ fn spawn_fuse_loader(
     peer_dropout: f64,
     multi_step_fraction: f64,
 ) -> Result<Receiver<Result<FuseScene>>> {
-    let scenes = Scenes::open(&paths)?;
     let (tx, rx) = sync_channel(4);
     std::thread::spawn(move || {
         let anchors = Anchors::new(&cfg.anchors, &cfg.grid);
-        let sample_cfg = SampleConfig::default();
         let t_frames = cfg.temporal.history_frames as u64;
         let step_ns = (cfg.temporal.frame_period_secs * 1e9).round() as u64;
         let mut rng = Rng::new(seed ^ 0xf05e);
@@ -497,7 +673,7 @@ fn spawn_fuse_loader(
                 > 0.0;
             let make = |rng: &mut Rng| -> Result<Option<FuseScene>> {
                 let (b, t) = steps[rng.below(steps.len())];
-                let bag = &scenes.bags[b];
+                let bag = &metas[b];
                 let n = bag.agents.len();
                 let ego = rng.below(n);
                 let Some(&ego_pose) = poses.get(&(b, ego, t)) else {
@@ -547,9 +723,11 @@ fn spawn_fuse_loader(
                     .iter()
                     .map(|&a| bag.agents[a].name.as_str())
                     .collect();
-                let objects = bag.objects_at(t, &sample_cfg);
-                let gt = grid_truth(&objects, &ego_pose, &cfg.grid, names[0], &names, false);
-                let map = map_batch(&cfg, scenes.maps[b].as_deref(), &ego_pose, false)?
+                let Some(objects) = bag.objects.get(&t) else {
+                    return Ok(None);
+                };
+                let gt = grid_truth(objects, &ego_pose, &cfg.grid, names[0], &names, false);
+                let map = map_batch(&cfg, bag.map.as_deref(), &ego_pose, false)?
                     .map(|m| MapBatch::from_inputs(&[&m]))
                     .transpose()?;
                 Ok(Some(FuseScene {
@@ -748,6 +926,7 @@ fn fuse_forward(
 fn recalibrate_decompressor(
     net: &V2xpnp,
     opts: &TrainOptions,
+    metas: &Metas,
     steps: &[(usize, u64)],
     poses: &Arc<HashMap<SweepKey, Pose2>>,
     cache: &FeatureCache,
@@ -760,7 +939,7 @@ fn recalibrate_decompressor(
         (LinkPath::Frames, 1.0, "bn frames"),
     ] {
         let rx = spawn_fuse_loader(
-            opts.bags.clone(),
+            metas.clone(),
             opts.model.clone(),
             steps.to_vec(),
             poses.clone(),
@@ -841,6 +1020,7 @@ fn run_fuse_stage(
     net: &V2xpnp,
     vs: &nn::VarStore,
     stage: &FuseStage,
+    metas: &Metas,
     steps: &[(usize, u64)],
     poses: &Arc<HashMap<SweepKey, Pose2>>,
     cache: &FeatureCache,
@@ -849,7 +1029,7 @@ fn run_fuse_stage(
 ) -> Result<()> {
     let opts = trainer.opts;
     let rx = spawn_fuse_loader(
-        opts.bags.clone(),
+        metas.clone(),
         opts.model.clone(),
         steps.to_vec(),
         poses.clone(),
@@ -948,16 +1128,25 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     if pos.stage == 1 {
         let (rx, n_items) = spawn_detect_loader(
             opts.bags.clone(),
+            opts.stream_detect
+                .then(|| opts.stream.clone().unwrap_or_default()),
             cfg.clone(),
             opts.detect_batch,
             opts.detect_iters,
             pos.iteration,
             opts.seed,
         )?;
-        tracing::info!(
-            "stage 1: {n_items} sweeps, {} iterations",
-            opts.detect_iters
-        );
+        if opts.stream_detect {
+            tracing::info!(
+                "stage 1: streamed from the simulator, {} iterations",
+                opts.detect_iters
+            );
+        } else {
+            tracing::info!(
+                "stage 1: {n_items} sweeps, {} iterations",
+                opts.detect_iters
+            );
+        }
         let mut opt = nn::Adam::default().wd(1e-4).build(&vs, opts.detect_lr)?;
         let pb = progress(opts.detect_iters, pos.iteration, "detect", opts.quiet);
         for it in pos.iteration..opts.detect_iters {
@@ -968,6 +1157,32 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             let pillars = pillars_to(batch.pillars, device);
             let map = map_to(batch.map, device)?;
             let bev = net.agent.encode_pillars(&pillars, true)?; // [B, C, H, W]
+            if opts.detect_heads_only {
+                // PointPillars alone: the backbone's map straight into the heads.
+                let out = net.ego.heads().forward(&bev)?;
+                let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
+                opt.backward_step_clip_norm(&terms.total, 10.0);
+                trainer.log(
+                    "detect",
+                    it,
+                    false,
+                    &terms,
+                    batch.targets.num_positive(),
+                    lr,
+                    &pb,
+                )?;
+                pb.inc(1);
+                if (it + 1) % opts.checkpoint_every == 0 {
+                    trainer.checkpoint(
+                        &vs,
+                        Position {
+                            stage: 1,
+                            iteration: it + 1,
+                        },
+                    )?;
+                }
+                continue;
+            }
             let frames = bev.unsqueeze(1);
             let ages = Tensor::zeros([b, 1], (Kind::Float, device));
             let mask = Tensor::ones([b, 1], (Kind::Bool, device));
@@ -1015,6 +1230,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     }
 
     let weights = opts.out_dir.join(format!("{}.safetensors", cfg.name));
+    if opts.bags.is_empty() && opts.stream_scenes == 0 {
+        // A streamed stage 1 without bags: the detector is the result.
+        v2xpnp_models::weights::save(&vs, &weights)?;
+        return Ok(TrainSummary {
+            weights,
+            fcooper: None,
+            elapsed_secs: trainer.started.elapsed().as_secs_f64(),
+        });
+    }
     if pos.stage > 4 {
         // Everything done already (a resumed finished run): keep the outputs.
         v2xpnp_models::weights::save(&vs, &weights)?;
@@ -1028,10 +1252,32 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         });
     }
 
-    // Stage 2: cache the frozen features.
-    let scenes = Scenes::open(&opts.bags)?;
+    // Stage 2: cache the frozen features (the bags', then the streamed scenes').
     freeze(&vs, &["agent.pillars", "agent.backbone"]);
-    let (cache, steps) = build_cache(&net, &scenes, cfg, opts.quiet)?;
+    let (mut cache, mut steps, mut metas) = if opts.bags.is_empty() {
+        (HashMap::new(), Vec::new(), Vec::new())
+    } else {
+        let scenes = Scenes::open(&opts.bags)?;
+        let (cache, steps) = build_cache(&net, &scenes, cfg, opts.quiet)?;
+        let metas = bag_metas(&scenes, &steps);
+        (cache, steps, metas)
+    };
+    if opts.stream_scenes > 0 {
+        let stream_cfg = opts.stream.clone().unwrap_or_default();
+        let (c, s, m) = build_stream_cache(
+            &net,
+            &stream_cfg,
+            cfg,
+            opts.stream_scenes,
+            metas.len(),
+            opts.seed,
+            opts.quiet,
+        )?;
+        cache.extend(c);
+        steps.extend(s);
+        metas.extend(m);
+    }
+    let metas: Metas = Arc::new(metas);
     if steps.is_empty() {
         bail!("the training bags have no step with a full history and ground truth");
     }
@@ -1057,6 +1303,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             &net,
             &vs,
             &stage,
+            &metas,
             &steps,
             &poses,
             &cache,
@@ -1077,6 +1324,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             recalibrate_decompressor(
                 &net,
                 opts,
+                &metas,
                 &steps,
                 &poses,
                 &cache,
@@ -1127,6 +1375,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             &fnet,
             &fvs,
             &stage,
+            &metas,
             &steps,
             &poses,
             &cache,

@@ -12,6 +12,7 @@ use v2xpnp_models::device::parse_device;
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::evaluate::{evaluate, EvalOptions, Method};
 use v2xpnp_pipeline::scene::Mode;
+use v2xpnp_pipeline::scoring::Visibility;
 
 /// A file of the source tree or install (`$V2XPNP_SHARE_DIR`, an install's
 /// `share/v2xpnp`, the source tree above the executable, the tree this was built
@@ -79,6 +80,15 @@ pub struct EvalArgs {
     /// EPA counts detections scoring above this (VAD's and ViP3D's code: 0.6).
     #[arg(long, default_value_t = 0.6)]
     pub epa_score_threshold: f64,
+    /// Ground truth to score against: `mode` (seen by any agent of the mode, the
+    /// paper's rule) or `ego` (seen by the ego itself: single-agent detection).
+    #[arg(long, default_value = "mode")]
+    pub gt: String,
+    /// Write the scores' reliability here (JSON: mode -> method -> ten score bins
+    /// with their true positives at IoU 0.5, ECE, duplicates); draw it with
+    /// `scripts/plot_reliability.py`. Choose thresholds on validation seeds only.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -122,7 +132,13 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
             model.name
         ))
     }));
+    let visibility = match args.gt.as_str() {
+        "mode" => Visibility::Mode,
+        "ego" => Visibility::Ego,
+        other => bail!("--gt {other}: expected mode or ego"),
+    };
     let opts = EvalOptions {
+        visibility,
         model,
         weights,
         fcooper_weights,
@@ -144,6 +160,16 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         "\nWhat one peer sends per step:\n\n{}",
         evaluation.bytes_table()
     )?;
+    writeln!(
+        out,
+        "\nScore calibration (IoU 0.5) and duplicates:\n\n{}",
+        evaluation.calibration_table()
+    )?;
+    if let Some(path) = &args.calibration {
+        std::fs::write(path, evaluation.calibration_json()?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        writeln!(out, "wrote {}", path.display())?;
+    }
     if let Some(path) = &args.json {
         std::fs::write(path, evaluation.report.to_json_pretty()?)
             .with_context(|| format!("writing {}", path.display()))?;

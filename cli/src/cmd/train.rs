@@ -10,6 +10,7 @@ use anyhow::{bail, Context as _, Result};
 use clap::Args;
 use v2xpnp_models::device::parse_device;
 use v2xpnp_models::ModelConfig;
+use v2xpnp_pipeline::stream::{Density, StreamConfig};
 use v2xpnp_pipeline::train::{train, TrainOptions};
 
 use super::eval::share_path;
@@ -17,9 +18,37 @@ use super::eval::share_path;
 /// `v2xpnp train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Training bags (simulated or converted scenarios).
-    #[arg(long, num_args = 1.., required = true)]
+    /// Training bags (simulated or converted scenarios); they feed every stage, or
+    /// stages 2-4 with `--stream` (then optional: without them training ends after
+    /// the streamed stage 1).
+    #[arg(long, num_args = 1.., required_unless_present_any = ["stream", "stream_scenes"])]
     pub data: Vec<PathBuf>,
+    /// Stage 1 streams fresh scenes from the simulator (training seeds only,
+    /// `v2xpnp_pipeline::protocol`) instead of reading the bags' sweeps.
+    #[arg(long)]
+    pub stream: bool,
+    /// Streamed LiDAR densities, `BEAMS` (0.2 degrees) or `BEAMS@DEGREES`, one drawn
+    /// per scene (density augmentation).
+    #[arg(long, value_delimiter = ',', default_value = "16@1.2,32,64,128")]
+    pub stream_densities: Vec<String>,
+    /// Streamed presets, one drawn per scene.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "vc,ic,v2v,tjunction,roundabout"
+    )]
+    pub stream_presets: Vec<String>,
+    /// Scenes simulated for stages 2-4 (fusion, F-Cooper) on top of `--data`: every
+    /// agent's sweep at every 0.5 s step, encoded once by the frozen backbone.
+    #[arg(long, default_value_t = 0)]
+    pub stream_scenes: usize,
+    /// Seconds simulated per streamed scene.
+    #[arg(long, default_value_t = 20.0)]
+    pub stream_duration_secs: f64,
+    /// Frames cast per streamed scene before the next one (each gives every agent's
+    /// sweep).
+    #[arg(long, default_value_t = 24)]
+    pub stream_frames_per_scene: usize,
     /// Output directory: `<config>.safetensors`, `<config>_fcooper.safetensors`,
     /// `stage1.safetensors` (when stage 1 ran), `checkpoint.*`, `metrics.jsonl`.
     #[arg(long)]
@@ -42,6 +71,16 @@ pub struct TrainArgs {
     /// Stage 1 learning rate.
     #[arg(long, default_value_t = 2e-3)]
     pub detect_lr: f64,
+    /// Stage 1 trains PointPillars alone (pillar net, backbone, heads on the
+    /// backbone's map): several times more sweeps per second; what lies between
+    /// trains in stage 3.
+    #[arg(long)]
+    pub detect_heads_only: bool,
+    /// Scale of the prediction loss in stage 1: a single frame shows no motion, and
+    /// the squared 3 s errors of moving vehicles would otherwise dominate the
+    /// clipped gradient of the detector.
+    #[arg(long, default_value_t = 0.2)]
+    pub detect_pred_scale: f64,
     /// Stage 3 (temporal + fusion + prediction) iterations, one scene each.
     #[arg(long, default_value_t = 2000)]
     pub fuse_iters: usize,
@@ -99,7 +138,43 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
         tch::set_num_threads(args.threads);
     }
     let device = parse_device(&args.device)?;
+    if args.data.is_empty()
+        && args.stream_scenes == 0
+        && (args.fuse_iters > 0 || args.fcooper_iters > 0)
+    {
+        tracing::warn!("no --data and no --stream-scenes: training ends after stage 1");
+    }
+    let stream = if args.stream || args.stream_scenes > 0 {
+        let presets = args
+            .stream_presets
+            .iter()
+            .map(|p| {
+                p.parse::<v2xpnp_sim::Preset>()
+                    .map_err(|e| anyhow::anyhow!("--stream-presets {p}: {e}"))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let densities = args
+            .stream_densities
+            .iter()
+            .map(|d| Density::parse(d).with_context(|| format!("--stream-densities {d}")))
+            .collect::<Result<Vec<_>>>()?;
+        Some(StreamConfig {
+            presets,
+            densities,
+            frames_per_scenario: args.stream_frames_per_scene.max(1),
+            duration_secs: args.stream_duration_secs,
+            future_steps: model.head.future_steps,
+            future_period_secs: model.head.future_period_secs,
+            ..StreamConfig::default()
+        })
+    } else {
+        None
+    };
     let opts = TrainOptions {
+        stream_scenes: args.stream_scenes,
+        stream_detect: args.stream,
+        detect_heads_only: args.detect_heads_only,
+        stream,
         model,
         bags: args.data,
         out_dir: args.out_dir,
@@ -114,7 +189,7 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
         peer_dropout: args.peer_dropout,
         multi_step_fraction: args.multi_step_fraction.clamp(0.0, 1.0),
         recalibrate_bn: args.recalibrate_bn,
-        detect_pred_scale: 0.2,
+        detect_pred_scale: args.detect_pred_scale.max(0.0),
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
         init: args.init,
