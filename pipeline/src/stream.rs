@@ -147,7 +147,7 @@ impl SimStream {
         if cfg.presets.is_empty() || cfg.densities.is_empty() {
             bail!("streaming needs at least one preset and one density");
         }
-        if cfg.frames_per_scenario == 0 || !(cfg.duration_secs >= 1.0) {
+        if cfg.frames_per_scenario == 0 || cfg.duration_secs.is_nan() || cfg.duration_secs < 1.0 {
             bail!("streaming needs frames_per_scenario >= 1 and duration_secs >= 1");
         }
         Ok(Self {
@@ -249,6 +249,10 @@ impl SimStream {
     }
 }
 
+/// One cast frame: every object with its future, and every agent's sweep with its
+/// name.
+pub type FrameData = (Vec<GtObject>, Vec<(String, ModelSweep)>);
+
 /// A simulated scenario cast at the step rate (see [`SimStream::step_scenario`]).
 #[derive(Debug)]
 pub struct StepScenario {
@@ -269,7 +273,7 @@ impl StepScenario {
     }
 
     /// Frame `index`: every object with its future, and every agent's sweep.
-    pub fn cast(&self, index: usize) -> Result<(Vec<GtObject>, Vec<(String, ModelSweep)>)> {
+    pub fn cast(&self, index: usize) -> Result<FrameData> {
         frame_data(&self.scenario, index, &self.cfg)
     }
 }
@@ -277,11 +281,7 @@ impl StepScenario {
 /// Frame `index` of `scenario` as a bag gives it back: the objects (classes, boxes,
 /// visibility by agent name, futures at the head's rate) and each agent's sweep in
 /// its model frame (the agent's own noisy localization).
-fn frame_data(
-    scenario: &Scenario,
-    index: usize,
-    cfg: &StreamConfig,
-) -> Result<(Vec<GtObject>, Vec<(String, ModelSweep)>)> {
+fn frame_data(scenario: &Scenario, index: usize, cfg: &StreamConfig) -> Result<FrameData> {
     let frame = scenario.frame(index)?;
     let agents = scenario.agents();
     let rate_hz = 1.0 / cfg.future_period_secs;

@@ -596,6 +596,9 @@ fn build_cache(
     Ok((cache, steps))
 }
 
+/// What [`build_stream_cache`] makes: the cached features, the steps and the scenes.
+type StreamCache = (FeatureCache, Vec<(usize, u64)>, Vec<SceneMeta>);
+
 /// Simulates `count` fresh scenes at the step rate and encodes every agent's sweep
 /// at every step stamp with the frozen pillar net and backbone (the only thing kept
 /// of a sweep): the streamed counterpart of [`build_cache`]. Scene indices start at
@@ -608,7 +611,7 @@ fn build_stream_cache(
     first: usize,
     seed: u64,
     quiet: bool,
-) -> Result<(FeatureCache, Vec<(usize, u64)>, Vec<SceneMeta>)> {
+) -> Result<StreamCache> {
     let mut stream = SimStream::new(stream_cfg.clone(), seed ^ 0x57a6e3)?;
     let t_frames = cfg.temporal.history_frames;
     let pb = progress(count, 0, "sim+cache", quiet);

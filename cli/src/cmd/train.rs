@@ -165,7 +165,6 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
             duration_secs: args.stream_duration_secs,
             future_steps: model.head.future_steps,
             future_period_secs: model.head.future_period_secs,
-            ..StreamConfig::default()
         })
     } else {
         None
