@@ -4,8 +4,8 @@
 # on them) or of the test seeds (evaluated once per shipped model), at every LiDAR
 # density of the per-density table. Deterministic: the same bytes on every machine.
 #
-#   bash scripts/make_eval_bags.sh val    # seeds 100, 101 -> bags/generated/val
-#   bash scripts/make_eval_bags.sh test   # seeds 9000, 9001 -> bags/generated/test
+#   bash scripts/make_eval_bags.sh val          # seeds 100, 101 -> bags/generated/val
+#   bash scripts/make_eval_bags.sh test 32 128  # seeds 9000, 9001, those densities only
 #
 # Durations: 20 s at 16 and 32 beams; at 64 and 128 beams 10 s for validation (a
 # 128-beam bag holds about 200 MB per second) and 20 s for test. Existing bags are
@@ -14,6 +14,9 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin="$root/target/release/v2xpnp"
 split="${1:-}"
+shift || true
+densities=("$@")
+((${#densities[@]})) || densities=(16 32 64 128)
 case "$split" in
   val) seeds=(100 101); dense_secs=10 ;;
   test) seeds=(9000 9001); dense_secs=20 ;;
@@ -23,13 +26,14 @@ esac
 out="$root/bags/generated/$split"
 mkdir -p "$out"
 for s in "${seeds[@]}"; do
-  for d in 16 32 64 128; do
+  for d in "${densities[@]}"; do
     f="$out/vc_${s}_b$d.mcap"
     [[ -e "$f" ]] && continue
     case "$d" in
       16) args=(--beams 16 --azimuth-resolution-deg 1.2 --duration-secs 20) ;;
       32) args=(--beams 32 --duration-secs 20) ;;
-      *) args=(--beams "$d" --duration-secs "$dense_secs") ;;
+      64|128) args=(--beams "$d" --duration-secs "$dense_secs") ;;
+      *) echo "make_eval_bags: density $d: expected 16, 32, 64 or 128" >&2; exit 2 ;;
     esac
     "$bin" simulate --preset vc --seed "$s" "${args[@]}" --out "$f.tmp"
     mv "$f.tmp" "$f"
