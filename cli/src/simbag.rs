@@ -33,8 +33,8 @@ use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
 use v2xpnp_rosbag::{BagWriter, Qos};
 use v2xpnp_sim::{
-    frame_visibility, AgentFrame, AgentSpec, Frame, ObjectClass, ObjectState, OcclusionStats,
-    Scenario, ScenarioConfig,
+    frame_visibility, AgentFrame, AgentSpec, Frame, ObjectState, OcclusionStats, Scenario,
+    ScenarioConfig,
 };
 
 /// Name of the bag metadata record the simulator writes.
@@ -131,21 +131,9 @@ pub fn vector3(v: &nalgebra::Vector3<f64>) -> Vector3 {
     }
 }
 
-/// The `GroundTruthObject` class code of a simulator class.
-pub fn class_code(class: ObjectClass) -> u8 {
-    match class {
-        ObjectClass::Car => GroundTruthObject::CLASS_CAR,
-        ObjectClass::Pedestrian => GroundTruthObject::CLASS_PEDESTRIAN,
-        ObjectClass::Scooter => GroundTruthObject::CLASS_SCOOTER,
-        ObjectClass::Motorcycle => GroundTruthObject::CLASS_MOTORCYCLE,
-        ObjectClass::Bicycle => GroundTruthObject::CLASS_BICYCLE,
-        ObjectClass::Truck => GroundTruthObject::CLASS_TRUCK,
-        ObjectClass::Van => GroundTruthObject::CLASS_VAN,
-        ObjectClass::ConcreteTruck => GroundTruthObject::CLASS_CONCRETE_TRUCK,
-        ObjectClass::Bus => GroundTruthObject::CLASS_BUS,
-        ObjectClass::RoadBarrier => GroundTruthObject::CLASS_BARRIER,
-    }
-}
+/// The `GroundTruthObject` class code of a simulator class (one definition, shared
+/// with the simulator stream of training).
+pub use v2xpnp_pipeline::stream::class_code;
 
 /// The vector map message of a scenario, stamped at its first frame.
 pub fn vector_map_msg(scenario: &Scenario, map_id: &str) -> VectorMap {

@@ -1160,45 +1160,24 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             let pillars = pillars_to(batch.pillars, device);
             let map = map_to(batch.map, device)?;
             let bev = net.agent.encode_pillars(&pillars, true)?; // [B, C, H, W]
-            if opts.detect_heads_only {
+            let out = if opts.detect_heads_only {
                 // PointPillars alone: the backbone's map straight into the heads.
-                let out = net.ego.heads().forward(&bev)?;
-                let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
-                opt.backward_step_clip_norm(&terms.total, 10.0);
-                trainer.log(
-                    "detect",
-                    it,
-                    false,
-                    &terms,
-                    batch.targets.num_positive(),
-                    lr,
-                    &pb,
-                )?;
-                pb.inc(1);
-                if (it + 1) % opts.checkpoint_every == 0 {
-                    trainer.checkpoint(
-                        &vs,
-                        Position {
-                            stage: 1,
-                            iteration: it + 1,
-                        },
-                    )?;
-                }
-                continue;
-            }
-            let frames = bev.unsqueeze(1);
-            let ages = Tensor::zeros([b, 1], (Kind::Float, device));
-            let mask = Tensor::ones([b, 1], (Kind::Bool, device));
-            let fused = net.agent.fuse_history(&frames, &ages, &mask, true)?;
-            let sent = net.agent.compress(&fused)?;
-            let input = FusionInput {
-                features: sent.unsqueeze(1),
-                ego_from_agent: vec![vec![(0.0, 0.0, 0.0)]; b as usize],
-                agent_types: Tensor::zeros([b, 1], (Kind::Int64, device)),
-                agent_mask: Tensor::ones([b, 1], (Kind::Bool, device)),
-                map: map.as_ref(),
+                net.ego.heads().forward(&bev)?
+            } else {
+                let frames = bev.unsqueeze(1);
+                let ages = Tensor::zeros([b, 1], (Kind::Float, device));
+                let mask = Tensor::ones([b, 1], (Kind::Bool, device));
+                let fused = net.agent.fuse_history(&frames, &ages, &mask, true)?;
+                let sent = net.agent.compress(&fused)?;
+                let input = FusionInput {
+                    features: sent.unsqueeze(1),
+                    ego_from_agent: vec![vec![(0.0, 0.0, 0.0)]; b as usize],
+                    agent_types: Tensor::zeros([b, 1], (Kind::Int64, device)),
+                    agent_mask: Tensor::ones([b, 1], (Kind::Bool, device)),
+                    map: map.as_ref(),
+                };
+                net.ego.forward_t(&input, true)?
             };
-            let out = net.ego.forward_t(&input, true)?;
             let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
             opt.backward_step_clip_norm(&terms.total, 10.0);
             trainer.log(
