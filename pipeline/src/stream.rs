@@ -125,8 +125,8 @@ pub struct StreamedSweep {
     pub agent: String,
     /// Every object of the frame, as [`v2xpnp_data::ScenarioBag::objects_at`] gives it.
     pub objects: Arc<Vec<GtObject>>,
-    /// The scenario's map polylines.
-    pub map: Arc<Vec<MapPolyline>>,
+    /// The scenario's map polylines (a bag may have none).
+    pub map: Option<Arc<Vec<MapPolyline>>>,
 }
 
 /// An endless, deterministic stream of training sweeps (see the module docs).
@@ -208,7 +208,7 @@ impl SimStream {
                 sweep,
                 agent,
                 objects: objects.clone(),
-                map: map.clone(),
+                map: Some(map.clone()),
             });
         }
         Ok(())

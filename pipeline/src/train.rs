@@ -50,7 +50,7 @@ use v2xpnp_models::ModelConfig;
 use crate::scene::{
     agent_type, grid_truth, map_polylines, polylines_in, GridTruth, ModelSweep, Rng,
 };
-use crate::stream::{SimStream, StreamConfig};
+use crate::stream::{SimStream, StreamConfig, StreamedSweep};
 
 /// Everything `v2xpnp train` needs.
 #[derive(Debug, Clone)]
@@ -290,17 +290,8 @@ fn detect_items(scenes: &Scenes) -> Vec<SweepKey> {
     items
 }
 
-/// One stage-1 sweep before augmentation: the sweep, the frame's objects, the
-/// agent's name and the scenario's map.
-type DetectSweep = (
-    ModelSweep,
-    Arc<Vec<GtObject>>,
-    String,
-    Option<Arc<Vec<MapPolyline>>>,
-);
-
-/// Where stage 1 takes its sweeps: the bags' sweeps in shuffled epochs, or the
-/// simulator stream.
+/// Where stage 1 takes its sweeps ([`StreamedSweep`]s either way): the bags' sweeps
+/// in shuffled epochs, or the simulator stream.
 enum DetectData {
     Bags {
         scenes: Scenes,
@@ -313,7 +304,7 @@ enum DetectData {
 }
 
 impl DetectData {
-    fn next(&mut self, rng: &mut Rng, sample_cfg: &SampleConfig) -> Result<Option<DetectSweep>> {
+    fn next(&mut self, rng: &mut Rng, sample_cfg: &SampleConfig) -> Result<Option<StreamedSweep>> {
         match self {
             Self::Bags {
                 scenes,
@@ -332,17 +323,14 @@ impl DetectData {
                 let Some(raw) = bag.sweep(a, t)? else {
                     return Ok(None);
                 };
-                Ok(Some((
-                    ModelSweep::from_sweep(&raw),
-                    Arc::new(bag.objects_at(t, sample_cfg)),
-                    bag.agents[a].name.clone(),
-                    maps[b].clone(),
-                )))
+                Ok(Some(StreamedSweep {
+                    sweep: ModelSweep::from_sweep(&raw),
+                    agent: bag.agents[a].name.clone(),
+                    objects: Arc::new(bag.objects_at(t, sample_cfg)),
+                    map: maps[b].clone(),
+                }))
             }
-            Self::Stream(stream) => {
-                let s = stream.next_sweep()?;
-                Ok(Some((s.sweep, s.objects, s.agent, Some(s.map))))
-            }
+            Self::Stream(stream) => Ok(Some(stream.next_sweep()?)),
         }
     }
 }
@@ -407,7 +395,12 @@ fn spawn_detect_loader(
                 let mut targets = Vec::with_capacity(batch);
                 let mut maps = Vec::with_capacity(batch);
                 while pillars.len() < batch {
-                    let Some((mut s, objects, name, map)) = data.next(&mut rng, &sample_cfg)?
+                    let Some(StreamedSweep {
+                        sweep: mut s,
+                        agent: name,
+                        objects,
+                        map,
+                    }) = data.next(&mut rng, &sample_cfg)?
                     else {
                         continue;
                     };
