@@ -100,6 +100,11 @@ pub struct TrainOptions {
     pub recalibrate_bn: usize,
     /// Prediction loss scale in stage 1 (a single frame shows no motion).
     pub detect_pred_scale: f64,
+    /// Prediction loss scale that stages 3 and 4 reach (see [`pred_ramp`]).
+    pub fuse_pred_scale: f64,
+    /// Share of stages 3 and 4 over which the prediction loss scale grows linearly
+    /// from 0 to `fuse_pred_scale` (the paper's dynamic loss weighting; 0: constant).
+    pub fuse_pred_ramp: f64,
     /// Iterations between checkpoints.
     pub checkpoint_every: usize,
     /// Continue from `out_dir/checkpoint.*`.
@@ -1011,6 +1016,18 @@ fn trainer_checkpoint(
 /// cosine schedule, one metrics line per iteration, `checkpoint(iterations done)`
 /// every `checkpoint_every` iterations.
 #[allow(clippy::too_many_arguments)]
+/// The prediction loss scale of iteration `it` of a stage of `iters`: the paper's
+/// dynamic weighting of its multi-agent stage ("gradually increases the weight
+/// assigned to the prediction loss"), linear from 0 to `scale` over the first `ramp`
+/// share of the stage, then constant.
+pub fn pred_ramp(scale: f64, ramp: f64, it: usize, iters: usize) -> f64 {
+    let ramp_iters = ramp.clamp(0.0, 1.0) * iters as f64;
+    if ramp_iters < 1.0 {
+        return scale;
+    }
+    scale * ((it as f64 + 1.0) / ramp_iters).min(1.0)
+}
+
 fn run_fuse_stage(
     trainer: &mut Trainer<'_>,
     net: &V2xpnp,
@@ -1044,7 +1061,8 @@ fn run_fuse_stage(
         let lr = cosine_lr(opts.fuse_lr, it, stage.iters);
         opt.set_lr(lr);
         let out = fuse_forward(net, &scene, cache, opts.device)?;
-        let terms = loss.compute(&out, &scene.targets, 1.0)?;
+        let pred_scale = pred_ramp(opts.fuse_pred_scale, opts.fuse_pred_ramp, it, stage.iters);
+        let terms = loss.compute(&out, &scene.targets, pred_scale)?;
         opt.backward_step_clip_norm(&terms.total, 10.0);
         trainer.log(
             stage.label,
@@ -1382,4 +1400,24 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         fcooper,
         elapsed_secs: trainer.started.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pred_ramp;
+
+    #[test]
+    fn the_prediction_weight_grows_then_holds() {
+        // Half of 100 iterations to reach 0.1: 0.002 after the first, 0.05 midway
+        // through the ramp, 0.1 from iteration 49 on.
+        assert!((pred_ramp(0.1, 0.5, 0, 100) - 0.002).abs() < 1e-12);
+        assert!((pred_ramp(0.1, 0.5, 24, 100) - 0.05).abs() < 1e-12);
+        assert!((pred_ramp(0.1, 0.5, 49, 100) - 0.1).abs() < 1e-12);
+        assert!((pred_ramp(0.1, 0.5, 99, 100) - 0.1).abs() < 1e-12);
+        let ramp: Vec<f64> = (0..50).map(|i| pred_ramp(0.1, 0.5, i, 100)).collect();
+        assert!(ramp.windows(2).all(|w| w[0] < w[1]));
+        // No ramp, or a stage too short for one: the scale throughout.
+        assert_eq!(pred_ramp(0.3, 0.0, 0, 100), 0.3);
+        assert_eq!(pred_ramp(0.3, 0.5, 0, 1), 0.3);
+    }
 }

@@ -81,6 +81,17 @@ pub struct TrainArgs {
     /// clipped gradient of the detector.
     #[arg(long, default_value_t = 0.2)]
     pub detect_pred_scale: f64,
+    /// Scale of the prediction loss that stages 3 and 4 reach (on top of
+    /// `loss.pred_weight`): the squared errors of 3 s trajectories, in square metres,
+    /// are tens of times the detection terms, and at scale 1 they take the clipped
+    /// gradient and the boxes' precision with it.
+    #[arg(long, default_value_t = 0.1)]
+    pub fuse_pred_scale: f64,
+    /// Share of stages 3 and 4 over which the prediction loss scale grows linearly
+    /// from 0 to `--fuse-pred-scale` (the paper's dynamic loss weighting; 0 keeps it
+    /// constant).
+    #[arg(long, default_value_t = 0.5)]
+    pub fuse_pred_ramp: f64,
     /// Stage 3 (temporal + fusion + prediction) iterations, one scene each.
     #[arg(long, default_value_t = 2000)]
     pub fuse_iters: usize,
@@ -189,6 +200,8 @@ pub fn run(args: TrainArgs, out: &mut dyn Write) -> Result<()> {
         multi_step_fraction: args.multi_step_fraction.clamp(0.0, 1.0),
         recalibrate_bn: args.recalibrate_bn,
         detect_pred_scale: args.detect_pred_scale.max(0.0),
+        fuse_pred_scale: args.fuse_pred_scale.max(0.0),
+        fuse_pred_ramp: args.fuse_pred_ramp.clamp(0.0, 1.0),
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
         init: args.init,
