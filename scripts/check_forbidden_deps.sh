@@ -2,7 +2,11 @@
 # Fails when a low-layer crate depends, directly or through other crates, on what it
 # must not know (STYLE.md, after rerun's check_forbidden_dependencies.py): the
 # protocol crate v2xpnp-msgs on any model, transport or file-format crate; the
-# metrics (v2xpnp-eval) and the simulator (v2xpnp-sim) on tch or any transport.
+# shared vocabulary (v2xpnp-vocab) and the ROS 2 tooling (v2xpnp-ros: parameters,
+# names, QoS, topics, launch files) on tch, any transport, the bag format or any
+# other v2xpnp crate but the messages (so their tests build without libtorch); the
+# bag crate (v2xpnp-rosbag) on tch and the transports; the metrics (v2xpnp-eval)
+# and the simulator (v2xpnp-sim) on tch or any transport.
 #
 #   bash scripts/check_forbidden_deps.sh
 #
@@ -49,6 +53,11 @@ check() {
 
 status=0
 check v2xpnp-msgs tch torch-sys mcap "${TRANSPORTS[@]}" || status=1
+check v2xpnp-vocab tch torch-sys mcap v2xpnp-ros v2xpnp-rosbag v2xpnp-sim v2xpnp-models \
+  "${TRANSPORTS[@]}" || status=1
+check v2xpnp-ros tch torch-sys mcap v2xpnp-vocab v2xpnp-rosbag v2xpnp-sim v2xpnp-models \
+  "${TRANSPORTS[@]}" || status=1
+check v2xpnp-rosbag tch torch-sys v2xpnp-models "${TRANSPORTS[@]}" || status=1
 check v2xpnp-eval tch torch-sys "${TRANSPORTS[@]}" || status=1
 check v2xpnp-sim tch torch-sys "${TRANSPORTS[@]}" || status=1
 exit "$status"

@@ -31,7 +31,8 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
-use v2xpnp_rosbag::{BagWriter, Qos};
+use v2xpnp_ros::Qos;
+use v2xpnp_rosbag::BagWriter;
 use v2xpnp_sim::{
     frame_visibility, AgentFrame, AgentSpec, Frame, ObjectState, OcclusionStats, Scenario,
     ScenarioConfig,

@@ -9,7 +9,8 @@ use std::process::{Command, Output};
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::rosgraph_msgs::Clock;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
-use v2xpnp_rosbag::{BagWriter, Qos, WriterOptions};
+use v2xpnp_ros::Qos;
+use v2xpnp_rosbag::{BagWriter, WriterOptions};
 
 const T0: u64 = 1_700_000_000_000_000_000;
 

@@ -8,7 +8,8 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
-use v2xpnp_rosbag::{BagReader, Durability, ReadOptions};
+use v2xpnp_ros::Durability;
+use v2xpnp_rosbag::{BagReader, ReadOptions};
 
 const V2XPNP: &str = env!("CARGO_BIN_EXE_v2xpnp");
 

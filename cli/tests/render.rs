@@ -19,7 +19,8 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
-use v2xpnp_rosbag::{BagWriter, Qos, WriterOptions};
+use v2xpnp_ros::Qos;
+use v2xpnp_rosbag::{BagWriter, WriterOptions};
 
 const T0: u64 = 1_700_000_000_000_000_000;
 const FRAMES: u64 = 3;

@@ -40,13 +40,18 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::convert::{iso_of_pose, iso_of_transform, pose_of_iso, pose_of_pose2};
 use crate::drops::Drops;
-use crate::node::{agent_type_code, drain, Result};
-use crate::params::{AgentNodeParams, CloudQos, NodeConfig};
+use crate::node::{drain, Result};
+use serde::{Deserialize, Serialize};
+use v2xpnp_ros::params::{NodeConfig, ParamsError};
+use v2xpnp_vocab::AgentType;
+
+use crate::node::{check, check_agent, check_transport};
+use crate::transport::TransportKind;
 use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
 
 /// Odometry farther than this from a cloud's stamp is not used for it (ns).
@@ -606,7 +611,7 @@ impl<'r> AgentNode<'r> {
             header: header.clone(),
             agent_id: self.p.agent_id.clone(),
             agent_index: self.p.agent_index as i32,
-            agent_type: agent_type_code(self.p.agent_type),
+            agent_type: self.p.agent_type.code(),
             sequence: self.sequence,
             model_id: self.runtime.model_id.clone(),
             pose: pose_of_pose2(&frame),
@@ -636,7 +641,7 @@ impl<'r> AgentNode<'r> {
             header: Header::new(Time::from_nanos(stamp), "map"),
             agent_id: self.p.agent_id.clone(),
             agent_index: self.p.agent_index as i32,
-            agent_type: agent_type_code(self.p.agent_type),
+            agent_type: self.p.agent_type.code(),
             pose: pose_of_iso(&map_from_lidar),
             twist,
         };
@@ -664,5 +669,99 @@ impl<'r> AgentNode<'r> {
         if let Some(t) = &self.last_timing {
             t.log(&self.p.agent_id);
         }
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Parameters
+// ---------------------------------------------------------------------------------
+
+/// QoS of the point-cloud subscription.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CloudQos {
+    /// Reliable, keep last 5 (what `ros2 bag play` and `v2xpnp play` publish).
+    #[default]
+    Reliable,
+    /// Best effort, keep last 5 (`rclcpp::SensorDataQoS`, what LiDAR drivers publish).
+    SensorData,
+}
+
+/// The parameters of `agent_node` (one per CAV and RSU). Topic names are resolved with
+/// [`NodeConfig::resolve_topic`], so relative defaults land in the agent's namespace
+/// (`lidar/points` in `/cav1` is `/cav1/lidar/points`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentNodeParams {
+    /// This agent's id, the sender id of its BevFeature and AgentState (`cav1`).
+    pub agent_id: String,
+    /// `cav` or `rsu`.
+    pub agent_type: AgentType,
+    /// V2X-Real index: >= 0 CAV (`cav1` = 1), < 0 RSU (`rsu1` = -1).
+    pub agent_index: i64,
+    /// PointCloud2 input.
+    pub points_topic: String,
+    /// QoS of the cloud subscription: `reliable` or `sensor_data`.
+    pub points_qos: CloudQos,
+    /// nav_msgs/Odometry input (pose in `map`).
+    pub odometry_topic: String,
+    /// BevFeature output (one shared topic, sender id inside).
+    pub features_topic: String,
+    /// AgentState output.
+    pub states_topic: String,
+    /// Steps per second (one BevFeature per step, aligned to cloud stamps).
+    pub step_hz: f64,
+    /// Frames of history fused per step, the current one included (T).
+    pub history_frames: u32,
+    /// Model configuration YAML (`models/configs/lite.yaml`).
+    pub model_config: String,
+    /// Safetensors weights; empty: untrained (random) weights, with a warning.
+    pub weights: String,
+    /// `iceoryx2` or `dds`.
+    pub transport: TransportKind,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+}
+
+impl Default for AgentNodeParams {
+    fn default() -> Self {
+        AgentNodeParams {
+            agent_id: String::new(),
+            agent_type: AgentType::Cav,
+            agent_index: 0,
+            points_topic: "lidar/points".into(),
+            points_qos: CloudQos::Reliable,
+            odometry_topic: "localization/odometry".into(),
+            features_topic: "/v2x/bev_features".into(),
+            states_topic: "/v2x/agent_states".into(),
+            step_hz: 2.0,
+            history_frames: 5,
+            model_config: "models/configs/lite.yaml".into(),
+            weights: String::new(),
+            transport: TransportKind::Iceoryx2,
+            device: "cpu".into(),
+        }
+    }
+}
+
+impl AgentNodeParams {
+    /// Checks what types alone cannot: the id is set, the index sign fits the type,
+    /// rates and counts are positive.
+    ///
+    /// # Errors
+    ///
+    /// [`ParamsError::Invalid`] naming `node` and the parameter.
+    pub fn validate(&self, node: &str) -> std::result::Result<(), ParamsError> {
+        check_agent(node, &self.agent_id, self.agent_type, self.agent_index)?;
+        check(self.step_hz.is_finite() && self.step_hz > 0.0, node, || {
+            format!("`step_hz` must be > 0, got {}", self.step_hz)
+        })?;
+        check(self.history_frames >= 1, node, || {
+            "`history_frames` must be >= 1".into()
+        })?;
+        check(!self.model_config.is_empty(), node, || {
+            "`model_config` must be set".into()
+        })?;
+        check_transport(node, self.transport)
     }
 }

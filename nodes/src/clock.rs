@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use v2xpnp_msgs::rosgraph_msgs::Clock as ClockMsg;
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 use crate::transport::{Result, Transport, TransportError, TransportExt, TypedSubscriber};
 

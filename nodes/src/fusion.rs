@@ -38,13 +38,18 @@ use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::feature::{self, Shape};
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
 use v2xpnp_msgs::visualization_msgs::MarkerArray;
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::convert::{markers, pose2_of_pose, predicted_objects};
 use crate::drops::Drops;
 use crate::node::{drain, Result};
-use crate::params::{AgentType, FusionNodeParams, NodeConfig};
+use serde::{Deserialize, Serialize};
+use v2xpnp_ros::params::{NodeConfig, ParamsError};
+use v2xpnp_vocab::{AgentType, CollaborationMode};
+
+use crate::node::{check, check_agent, check_transport};
+use crate::transport::TransportKind;
 use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
 
 /// Features of different agents this close in time belong to the same step (ns).
@@ -163,14 +168,6 @@ pub struct FusionNode<'r> {
     last: Option<FusionReport>,
     tally: BTreeMap<(String, &'static str), u64>,
     warm: bool,
-}
-
-fn agent_type_of(code: u8) -> Option<AgentType> {
-    match code {
-        BevFeature::AGENT_CAV => Some(AgentType::Cav),
-        BevFeature::AGENT_RSU => Some(AgentType::Rsu),
-        _ => None,
-    }
 }
 
 impl<'r> FusionNode<'r> {
@@ -463,7 +460,7 @@ impl<'r> FusionNode<'r> {
             let agent_type = newest
                 .map(|n| n.1)
                 .or(state.map(|s| s.agent_type))
-                .and_then(agent_type_of);
+                .and_then(AgentType::from_code);
             if !agent_type.is_some_and(|a| self.p.collaboration_mode.accepts(a)) {
                 continue;
             }
@@ -542,7 +539,7 @@ impl<'r> FusionNode<'r> {
             };
             let m = &r.msg;
             let s = m.header.stamp.as_nanos();
-            let Some(agent_type) = agent_type_of(m.agent_type) else {
+            let Some(agent_type) = AgentType::from_code(m.agent_type) else {
                 dropped.push((
                     id.clone(),
                     "decode",
@@ -681,5 +678,102 @@ impl<'r> FusionNode<'r> {
         report.published_wall_ns = crate::transport::now_ns();
         report.log(&self.p.agent_id);
         self.last = Some(report);
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Parameters
+// ---------------------------------------------------------------------------------
+
+/// The parameters of `fusion_node` (one per ego).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FusionNodeParams {
+    /// The ego's agent id: its own BevFeature is the fusion's anchor (`cav1`).
+    pub agent_id: String,
+    /// The ego's type.
+    pub agent_type: AgentType,
+    /// The ego's V2X-Real index.
+    pub agent_index: i64,
+    /// Which peers are fused: `vc`, `ic`, `v2v` or `i2i`.
+    pub collaboration_mode: CollaborationMode,
+    /// BevFeature input.
+    pub features_topic: String,
+    /// AgentState input.
+    pub states_topic: String,
+    /// VectorMap input (transient-local).
+    pub map_topic: String,
+    /// autoware_perception_msgs/PredictedObjects output (frame `map`).
+    pub objects_topic: String,
+    /// visualization_msgs/MarkerArray output.
+    pub markers_topic: String,
+    /// Peers farther than this from the ego are dropped, in metres.
+    pub comm_range_m: f64,
+    /// Peer features older than this relative to the ego's newest are dropped, in
+    /// seconds.
+    pub max_delay_secs: f64,
+    /// Model configuration YAML.
+    pub model_config: String,
+    /// Safetensors weights; empty: untrained (random) weights, with a warning.
+    pub weights: String,
+    /// `iceoryx2` or `dds`.
+    pub transport: TransportKind,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+}
+
+impl Default for FusionNodeParams {
+    fn default() -> Self {
+        FusionNodeParams {
+            agent_id: String::new(),
+            agent_type: AgentType::Cav,
+            agent_index: 0,
+            collaboration_mode: CollaborationMode::Vc,
+            features_topic: "/v2x/bev_features".into(),
+            states_topic: "/v2x/agent_states".into(),
+            map_topic: "/map/vector".into(),
+            objects_topic: "perception/objects".into(),
+            markers_topic: "perception/markers".into(),
+            comm_range_m: 50.0,
+            max_delay_secs: 0.5,
+            model_config: "models/configs/lite.yaml".into(),
+            weights: String::new(),
+            transport: TransportKind::Iceoryx2,
+            device: "cpu".into(),
+        }
+    }
+}
+
+impl FusionNodeParams {
+    /// Checks what types alone cannot: the ego id is set, its index and type agree,
+    /// the mode fits the ego's type, range and delay are sensible.
+    ///
+    /// # Errors
+    ///
+    /// [`ParamsError::Invalid`] naming `node` and the parameter.
+    pub fn validate(&self, node: &str) -> std::result::Result<(), ParamsError> {
+        check_agent(node, &self.agent_id, self.agent_type, self.agent_index)?;
+        let mode = self.collaboration_mode;
+        check(mode.ego_type() == self.agent_type, node, || {
+            format!(
+                "`collaboration_mode` {mode} needs an ego of type {}, `agent_type` is {}",
+                mode.ego_type(),
+                self.agent_type
+            )
+        })?;
+        check(
+            self.comm_range_m.is_finite() && self.comm_range_m > 0.0,
+            node,
+            || format!("`comm_range_m` must be > 0, got {}", self.comm_range_m),
+        )?;
+        check(
+            self.max_delay_secs.is_finite() && self.max_delay_secs >= 0.0,
+            node,
+            || format!("`max_delay_secs` must be >= 0, got {}", self.max_delay_secs),
+        )?;
+        check(!self.model_config.is_empty(), node, || {
+            "`model_config` must be set".into()
+        })?;
+        check_transport(node, self.transport)
     }
 }

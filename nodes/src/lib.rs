@@ -6,11 +6,9 @@
 //!   ([`transport::dds`], ros2-client over RustDDS, between hosts).
 //! - [`netns`]: private network namespaces; no DDS participant opens outside one
 //!   on a development machine.
-//! - [`params`]: ROS 2 style configuration: parameter files, `--ros-args`, typed
-//!   parameters ([`params::AgentNodeParams`], [`params::FusionNodeParams`]) and name
-//!   resolution.
-//! - [`launch`]: the ROS 2 launch YAML format resolved into the processes that
-//!   `v2xpnp launch` starts.
+//! - The parameters of each node live next to it ([`agent::AgentNodeParams`],
+//!   [`fusion::FusionNodeParams`]); the ROS 2 tooling they are read with (parameter
+//!   files, `--ros-args`, names, QoS, topics, launch files) is `v2xpnp-ros`.
 //! - [`agent`] and [`fusion`]: the logic of the `agent_node` and `fusion_node`
 //!   executables (`src/bin/`), over an injected [`transport::Transport`] and
 //!   [`clock::Clock`], so tests run them in one process on the in-process transport;
@@ -25,8 +23,6 @@ pub mod clock;
 pub mod convert;
 pub mod drops;
 pub mod fusion;
-pub mod launch;
 pub mod netns;
 pub mod node;
-pub mod params;
 pub mod transport;

@@ -9,7 +9,9 @@ use v2xpnp_models::config::ModelConfig;
 use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::runtime::Runtime;
 
-use crate::params::{self, AgentType, NodeConfig};
+use v2xpnp_ros::params::{self, NodeConfig, ParamsError};
+use v2xpnp_vocab::AgentType;
+
 use crate::transport::{self, TransportError, TransportKind, TypedSubscriber};
 
 /// Why a node cannot start or go on.
@@ -41,20 +43,51 @@ pub const TIMING_TARGET: &str = "v2xpnp_timing";
 /// `Result` of the nodes.
 pub type Result<T, E = NodeError> = std::result::Result<T, E>;
 
-/// The `BevFeature.agent_type` code of an agent type.
-pub fn agent_type_code(t: AgentType) -> u8 {
-    match t {
-        AgentType::Cav => v2xpnp_models::runtime::AGENT_CAV,
-        AgentType::Rsu => v2xpnp_models::runtime::AGENT_RSU,
+/// Checks one condition of a node's parameters.
+pub(crate) fn check(
+    ok: bool,
+    node: &str,
+    reason: impl FnOnce() -> String,
+) -> Result<(), ParamsError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ParamsError::Invalid {
+            node: node.to_owned(),
+            reason: reason(),
+        })
     }
 }
 
-/// The transport kind of a node's `transport` parameter.
-pub fn transport_kind(t: params::Transport) -> TransportKind {
-    match t {
-        params::Transport::Iceoryx2 => TransportKind::Iceoryx2,
-        params::Transport::Dds => TransportKind::Dds,
-    }
+/// Checks an agent's id, type and V2X-Real index.
+pub(crate) fn check_agent(
+    node: &str,
+    id: &str,
+    agent_type: AgentType,
+    index: i64,
+) -> Result<(), ParamsError> {
+    check(!id.is_empty(), node, || {
+        "`agent_id` must be set (`cav1`)".into()
+    })?;
+    check(
+        id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+        node,
+        || format!("`agent_id` `{id}` may hold letters, digits and `_` only"),
+    )?;
+    check(agent_type.fits_index(index), node, || {
+        format!(
+            "`agent_index` {index} does not fit `agent_type` {agent_type} (V2X-Real: >= 0 \
+             CAV, < 0 RSU)"
+        )
+    })
+}
+
+/// Refuses the in-process transport for a node process (it reaches no other
+/// process).
+pub(crate) fn check_transport(node: &str, t: TransportKind) -> Result<(), ParamsError> {
+    check(t != TransportKind::Inproc, node, || {
+        "`transport` must be iceoryx2 or dds".into()
+    })
 }
 
 /// Sets up `tracing` for a node executable: `RUST_LOG` if set, else `info` (or the
@@ -168,5 +201,89 @@ pub(crate) fn drain<T: v2xpnp_msgs::RosMessage>(
                 return;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use v2xpnp_ros::params::{NodeConfig, ParamsError};
+    use v2xpnp_vocab::{AgentType, CollaborationMode};
+
+    use crate::agent::{AgentNodeParams, CloudQos};
+    use crate::fusion::FusionNodeParams;
+    use crate::transport::TransportKind;
+
+    fn cfg(name: &str, ns: &str, args: &[&str]) -> NodeConfig {
+        match NodeConfig::from_args(name, ns, args.iter().copied()) {
+            Ok(c) => c,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn contract_defaults_and_validation() -> Result<(), ParamsError> {
+        let c = cfg(
+            "agent_node",
+            "/rsu1",
+            &[
+                "--ros-args",
+                "-p",
+                "agent_id:=rsu1",
+                "-p",
+                "agent_type:=rsu",
+                "-p",
+                "agent_index:=-1",
+                "-p",
+                "points_qos:=sensor_data",
+            ],
+        );
+        let p = c.typed::<AgentNodeParams>()?.node;
+        p.validate(&c.fqn())?;
+        assert_eq!(p.points_qos, CloudQos::SensorData);
+        assert_eq!(c.resolve_topic(&p.points_topic)?, "/rsu1/lidar/points");
+        assert_eq!(c.resolve_topic(&p.features_topic)?, "/v2x/bev_features");
+        let wrong = AgentNodeParams {
+            agent_index: 2,
+            ..p.clone()
+        };
+        assert!(wrong.validate("/rsu1/agent_node").is_err());
+        assert!(
+            AgentNodeParams::default().validate("/n").is_err(),
+            "agent_id unset"
+        );
+
+        let f = FusionNodeParams {
+            agent_id: "cav1".into(),
+            agent_index: 1,
+            ..FusionNodeParams::default()
+        };
+        f.validate("/cav1/fusion_node")?;
+        let i2i_on_cav = FusionNodeParams {
+            collaboration_mode: CollaborationMode::I2i,
+            ..f.clone()
+        };
+        assert!(i2i_on_cav.validate("/cav1/fusion_node").is_err());
+        assert!(CollaborationMode::V2v.accepts(AgentType::Cav));
+        assert!(!CollaborationMode::V2v.accepts(AgentType::Rsu));
+        assert!(CollaborationMode::I2i.accepts(AgentType::Rsu));
+        assert!(CollaborationMode::Ic.accepts(AgentType::Cav));
+        Ok(())
+    }
+
+    #[test]
+    fn a_node_process_refuses_the_in_process_transport() {
+        let p = AgentNodeParams {
+            agent_id: "cav1".into(),
+            agent_index: 1,
+            transport: TransportKind::Inproc,
+            ..AgentNodeParams::default()
+        };
+        let e = p.validate("/cav1/agent_node").err().map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("`transport`")));
+        let c = cfg("agent_node", "/", &["--ros-args", "-p", "transport:=dds"]);
+        assert_eq!(
+            c.typed::<AgentNodeParams>().map(|p| p.node.transport).ok(),
+            Some(TransportKind::Dds)
+        );
     }
 }

@@ -7,11 +7,12 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use v2xpnp_nodes::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
-use v2xpnp_nodes::params::{
-    AgentNodeParams, AgentType, CloudQos, CollaborationMode, FusionNodeParams, NodeConfig,
-    ParamFile, Transport,
-};
+use v2xpnp_nodes::agent::{AgentNodeParams, CloudQos};
+use v2xpnp_nodes::fusion::FusionNodeParams;
+use v2xpnp_nodes::transport::TransportKind as Transport;
+use v2xpnp_ros::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
+use v2xpnp_ros::params::{NodeConfig, ParamFile};
+use v2xpnp_vocab::{AgentType, CollaborationMode};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 

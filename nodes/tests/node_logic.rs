@@ -23,12 +23,14 @@ use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_msgs::visualization_msgs::{Marker, MarkerArray};
 use v2xpnp_nodes::agent::AgentNode;
+use v2xpnp_nodes::agent::AgentNodeParams;
 use v2xpnp_nodes::clock::ManualClock;
 use v2xpnp_nodes::fusion::FusionNode;
-use v2xpnp_nodes::params::{AgentNodeParams, AgentType, CollaborationMode, FusionNodeParams};
+use v2xpnp_nodes::fusion::FusionNodeParams;
 use v2xpnp_nodes::transport::inproc::InprocTransport;
 use v2xpnp_nodes::transport::{Transport, TransportExt, TypedPublisher, TypedSubscriber};
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
+use v2xpnp_vocab::{AgentType, CollaborationMode};
 
 const T0: i64 = 1_700_000_000_000_000_000;
 const STEP: i64 = 500_000_000;

@@ -22,7 +22,7 @@ use v2xpnp_nodes::netns;
 use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
 use v2xpnp_nodes::transport::iceoryx::{IceoryxConfig, IceoryxTransport};
 use v2xpnp_nodes::transport::{Transport, TransportExt};
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {

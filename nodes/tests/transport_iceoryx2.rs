@@ -19,7 +19,7 @@ use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::rosgraph_msgs::Clock;
 use v2xpnp_nodes::transport::iceoryx::{IceoryxConfig, IceoryxTransport};
 use v2xpnp_nodes::transport::{Transport, TransportExt};
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 fn unique_prefix(what: &str) -> String {
     static NEXT: AtomicUsize = AtomicUsize::new(0);

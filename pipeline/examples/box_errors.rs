@@ -23,7 +23,9 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let cfg = ModelConfig::load(&PathBuf::from(args.first().context("CONFIG WEIGHTS BAG...")?))?;
+    let cfg = ModelConfig::load(&PathBuf::from(
+        args.first().context("CONFIG WEIGHTS BAG...")?,
+    ))?;
     let rt = Runtime::load(
         &cfg,
         Some(&PathBuf::from(args.get(1).context("WEIGHTS")?)),
@@ -62,7 +64,9 @@ fn main() -> anyhow::Result<()> {
                 };
                 frames.push(f);
             }
-            let Some(Some(cur)) = frames.last() else { continue };
+            let Some(Some(cur)) = frames.last() else {
+                continue;
+            };
             let pose = cur.pose;
             let slots: Vec<Option<&FrameFeature>> = frames.iter().map(|f| f.as_ref()).collect();
             let dets = if detector_only {
@@ -75,20 +79,20 @@ fn main() -> anyhow::Result<()> {
                     .map(|d| v2xpnp_models::runtime::Detection::from_local(d, &pose))
                     .collect()
             } else {
-            let feature = rt.agent_feature(&slots)?;
-            rt.fuse(
-                &[AgentFeature {
-                    agent_type: agent_type(&bag.agents[ego]),
-                    pose,
-                    feature,
-                }],
-                map.as_deref(),
-            )?
+                let feature = rt.agent_feature(&slots)?;
+                rt.fuse(
+                    &[AgentFeature {
+                        agent_type: agent_type(&bag.agents[ego]),
+                        pose,
+                        feature,
+                    }],
+                    map.as_deref(),
+                )?
             };
             let gts: Vec<_> = objects
                 .iter()
                 .filter(|o| is_vehicle(o.class) && o.agent_id != ego_name)
-                .filter(|o| o.seen_by.iter().any(|s| *s == ego_name))
+                .filter(|o| o.seen_by.contains(&ego_name))
                 .filter(|o| {
                     let l = pose.to_local([o.center_m[0], o.center_m[1]]);
                     l[0].abs() <= 70.0 && l[1].abs() <= 40.0
@@ -96,19 +100,36 @@ fn main() -> anyhow::Result<()> {
                 .collect();
             let dboxes: Vec<Box2> = dets
                 .iter()
-                .map(|d| Box2::new([d.center_m[0], d.center_m[1]], d.size_m[0], d.size_m[1], d.yaw_rad))
+                .map(|d| {
+                    Box2::new(
+                        [d.center_m[0], d.center_m[1]],
+                        d.size_m[0],
+                        d.size_m[1],
+                        d.yaw_rad,
+                    )
+                })
                 .collect();
             let mut used = vec![false; dets.len()];
             for g in &gts {
                 n_gt += 1;
-                let gb = Box2::new([g.center_m[0], g.center_m[1]], g.size_m[0], g.size_m[1], g.yaw_rad);
+                let gb = Box2::new(
+                    [g.center_m[0], g.center_m[1]],
+                    g.size_m[0],
+                    g.size_m[1],
+                    g.yaw_rad,
+                );
                 let best = dets
                     .iter()
                     .enumerate()
-                    .filter(|(_, d)| (d.center_m[0] - g.center_m[0]).hypot(d.center_m[1] - g.center_m[1]) < 4.0)
+                    .filter(|(_, d)| {
+                        (d.center_m[0] - g.center_m[0]).hypot(d.center_m[1] - g.center_m[1]) < 4.0
+                    })
                     .map(|(i, _)| (i, iou(&dboxes[i], &gb)))
                     .max_by(|a, b| {
-                        (dets[a.0].score, a.1).partial_cmp(&(dets[b.0].score, b.1)).unwrap()
+                        dets[a.0]
+                            .score
+                            .total_cmp(&dets[b.0].score)
+                            .then(a.1.total_cmp(&b.1))
                     });
                 let Some((i, io)) = best else {
                     n_missed += 1;
@@ -153,7 +174,19 @@ fn main() -> anyhow::Result<()> {
         }
     }
     println!("gt {n_gt}, missed (no detection within 4 m) {n_missed}, detections {n_det}, unmatched detections {n_fp}");
-    let names = ["along m", "across m", "|dyaw| deg", "dl m", "dw m", "iou", "score", "range m", "ego dx", "ego dy", "speed"];
+    let names = [
+        "along m",
+        "across m",
+        "|dyaw| deg",
+        "dl m",
+        "dw m",
+        "iou",
+        "score",
+        "range m",
+        "ego dx",
+        "ego dy",
+        "speed",
+    ];
     for (k, name) in names.iter().enumerate() {
         let mut v: Vec<f64> = rows.iter().map(|r| r[k]).collect();
         let mut a: Vec<f64> = v.iter().map(|x| x.abs()).collect();
@@ -168,20 +201,40 @@ fn main() -> anyhow::Result<()> {
     }
     let good = rows.iter().filter(|r| r[5] >= 0.5).count();
     let yaw_bad = rows.iter().filter(|r| r[2] > 20.0).count();
-    println!("matched {} with iou>=0.5 {good}, heading off by >20 deg {yaw_bad}", rows.len());
+    println!(
+        "matched {} with iou>=0.5 {good}, heading off by >20 deg {yaw_bad}",
+        rows.len()
+    );
     for lo in [0.0, 20.0, 40.0] {
-        let sel: Vec<&[f64; 11]> = rows.iter().filter(|r| r[7] >= lo && r[7] < lo + 20.0).collect();
+        let sel: Vec<&[f64; 11]> = rows
+            .iter()
+            .filter(|r| r[7] >= lo && r[7] < lo + 20.0)
+            .collect();
         let g = sel.iter().filter(|r| r[5] >= 0.5).count();
         let mut ctr: Vec<f64> = sel.iter().map(|r| r[0].hypot(r[1])).collect();
-        println!("range {lo}-{}: matched {} iou>=0.5 {g} centre err p50 {:.2}", lo + 20.0, sel.len(), pct(&mut ctr, 0.5));
+        println!(
+            "range {lo}-{}: matched {} iou>=0.5 {g} centre err p50 {:.2}",
+            lo + 20.0,
+            sel.len(),
+            pct(&mut ctr, 0.5)
+        );
     }
     for (lo, hi) in [(0.0, 0.5), (0.5, 100.0)] {
         let sel: Vec<&[f64; 11]> = rows.iter().filter(|r| r[10] >= lo && r[10] < hi).collect();
         let g = sel.iter().filter(|r| r[5] >= 0.5).count();
         let mut al: Vec<f64> = sel.iter().map(|r| r[0]).collect();
         let mut ac: Vec<f64> = sel.iter().map(|r| r[1]).collect();
-        println!("speed {lo}-{hi}: matched {} iou>=0.5 {g} along p50 {:+.2} across p50 {:+.2}", sel.len(), pct(&mut al, 0.5), pct(&mut ac, 0.5));
+        println!(
+            "speed {lo}-{hi}: matched {} iou>=0.5 {g} along p50 {:+.2} across p50 {:+.2}",
+            sel.len(),
+            pct(&mut al, 0.5),
+            pct(&mut ac, 0.5)
+        );
     }
-    println!("unmatched detection score p50 {:.2} p90 {:.2}", pct(&mut fp_scores, 0.5), pct(&mut fp_scores, 0.9));
+    println!(
+        "unmatched detection score p50 {:.2} p90 {:.2}",
+        pct(&mut fp_scores, 0.5),
+        pct(&mut fp_scores, 0.9)
+    );
     Ok(())
 }

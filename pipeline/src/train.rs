@@ -1012,10 +1012,6 @@ fn trainer_checkpoint(
     Ok(())
 }
 
-/// The loop of a stage on cached features: scenes from a loader thread, Adam with a
-/// cosine schedule, one metrics line per iteration, `checkpoint(iterations done)`
-/// every `checkpoint_every` iterations.
-#[allow(clippy::too_many_arguments)]
 /// The prediction loss scale of iteration `it` of a stage of `iters`: the paper's
 /// dynamic weighting of its multi-agent stage ("gradually increases the weight
 /// assigned to the prediction loss"), linear from 0 to `scale` over the first `ramp`
@@ -1028,6 +1024,10 @@ pub fn pred_ramp(scale: f64, ramp: f64, it: usize, iters: usize) -> f64 {
     scale * ((it as f64 + 1.0) / ramp_iters).min(1.0)
 }
 
+/// The loop of a stage on cached features: scenes from a loader thread, Adam with a
+/// cosine schedule, one metrics line per iteration, `checkpoint(iterations done)`
+/// every `checkpoint_every` iterations.
+#[allow(clippy::too_many_arguments)]
 fn run_fuse_stage(
     trainer: &mut Trainer<'_>,
     net: &V2xpnp,

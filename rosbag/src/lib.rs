@@ -12,7 +12,8 @@
 //! ```
 //! use v2xpnp_msgs::rosgraph_msgs::Clock;
 //! use v2xpnp_msgs::builtin_interfaces::Time;
-//! use v2xpnp_rosbag::{BagReader, BagWriter, Qos, ReadOptions, WriterOptions};
+//! use v2xpnp_ros::Qos;
+//! use v2xpnp_rosbag::{BagReader, BagWriter, ReadOptions, WriterOptions};
 //!
 //! # fn main() -> Result<(), v2xpnp_rosbag::BagError> {
 //! let dir = tempfile::tempdir().unwrap();
@@ -41,13 +42,11 @@
 
 mod error;
 mod metadata_yaml;
-mod qos;
 mod reader;
 mod writer;
 
 pub use error::{BagError, Result};
 pub use metadata_yaml::ROSBAG2_VERSION;
-pub use qos::{Durability, History, Liveliness, Qos, QosDuration, Reliability};
 pub use reader::{
     BagInfo, BagReader, FileInfo, Messages, MetadataRecord, RawMessage, ReadOptions, Stamped,
     TopicInfo, TopicStats, TypedMessages,

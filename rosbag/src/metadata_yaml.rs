@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::qos::Qos;
+use v2xpnp_ros::Qos;
 
 /// The rosbag2 metadata format version written.
 pub const ROSBAG2_VERSION: u32 = 9;

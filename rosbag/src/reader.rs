@@ -14,8 +14,8 @@ use v2xpnp_msgs::{cdr, RosMessage};
 
 use crate::error::{BagError, Result};
 use crate::metadata_yaml::MetadataFile;
-use crate::qos::Qos;
 use crate::MESSAGE_ENCODING;
+use v2xpnp_ros::Qos;
 
 /// One message as stored: its topic, type, times and CDR bytes.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -17,6 +17,7 @@ use v2xpnp_msgs::{cdr, RosMessage};
 
 use crate::metadata_yaml::MetadataFile;
 use crate::*;
+use v2xpnp_ros::Qos;
 
 const T0: u64 = 1_700_000_000_000_000_000;
 const STEP: u64 = 100_000_000; // 10 Hz

@@ -12,8 +12,8 @@ use crate::metadata_yaml::{
     BagfileInformation, Duration, FileInformation, MetadataFile, StartingTime, TopicMetadata,
     TopicWithMessageCount, ROSBAG2_VERSION,
 };
-use crate::qos::Qos;
 use crate::{MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING};
+use v2xpnp_ros::Qos;
 
 /// The `library` string in the MCAP header: fixed, so that files do not change with the
 /// version of the `mcap` crate (which writes `mcap-rust/<version>` by default).

@@ -43,7 +43,8 @@ use v2xpnp_msgs::cdr;
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 use v2xpnp_nodes::transport::{self, Publisher, TransportKind, TransportOptions};
-use v2xpnp_rosbag::{BagReader, Qos, ReadOptions};
+use v2xpnp_ros::Qos;
+use v2xpnp_rosbag::{BagReader, ReadOptions};
 
 const AGENTS: [(&str, &str, i32); 4] = [
     ("cav1", "cav", 1),

@@ -21,7 +21,8 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_msgs::RosMessage;
-use v2xpnp_rosbag::{BagReader, BagWriter, Compression, Qos, ReadOptions, WriterOptions};
+use v2xpnp_ros::Qos;
+use v2xpnp_rosbag::{BagReader, BagWriter, Compression, ReadOptions, WriterOptions};
 use v2xpnp_tests::python;
 use v2xpnp_tests::sample::sample_seeded;
 

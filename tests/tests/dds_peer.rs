@@ -33,7 +33,7 @@ use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
 use v2xpnp_nodes::transport::TransportExt;
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 use v2xpnp_tests::python;
 
 /// A domain of their own (any id works inside the namespace; not the default 0).

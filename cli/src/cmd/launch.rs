@@ -1,5 +1,5 @@
 //! `v2xpnp launch FILE.launch.yaml [name:=value ...] [--dry-run] [--show-args]`: starts
-//! the processes of a ROS 2 YAML launch file ([`v2xpnp_nodes::launch`]) and supervises
+//! the processes of a ROS 2 YAML launch file ([`v2xpnp_ros::launch`]) and supervises
 //! them, as `ros2 launch` does.
 //!
 //! - Every line a process writes (stdout and stderr) is printed as `[label] line`
@@ -37,7 +37,7 @@ use anyhow::{bail, Context as _};
 use clap::{Args, ValueEnum};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use v2xpnp_nodes::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
+use v2xpnp_ros::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
 
 /// When to colour the `[label]` prefixes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -6,7 +6,7 @@
 //!   time since the start of play (the bag's first log time plus `--start-offset`)
 //!   divided by `--rate`.
 //! - QoS: each topic is offered with the first QoS profile the bag recorded for it,
-//!   else the well-known topic's (`v2xpnp_nodes::transport::topics`), else the
+//!   else the well-known topic's (`v2xpnp_ros::topics`), else the
 //!   rclcpp default; `/map/vector` and `/tf_static` are always transient-local, so
 //!   nodes that start later still get them. `--reliable` makes every topic reliable.
 //! - `/clock` (rosgraph_msgs/Clock): the bag's own clock messages when it has them;
@@ -28,8 +28,10 @@ use clap::Args;
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::rosgraph_msgs::Clock;
 use v2xpnp_msgs::{cdr, type_info, TypeInfo};
-use v2xpnp_nodes::transport::{self, topics, Publisher, Transport, TransportKind};
-use v2xpnp_rosbag::{BagReader, Durability, Qos, ReadOptions, Reliability};
+use v2xpnp_nodes::transport::{self, Publisher, Transport, TransportKind};
+use v2xpnp_ros::topics;
+use v2xpnp_ros::{Durability, Qos, Reliability};
+use v2xpnp_rosbag::{BagReader, ReadOptions};
 
 /// The clock topic.
 pub const CLOCK_TOPIC: &str = "/clock";

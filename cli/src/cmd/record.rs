@@ -3,7 +3,7 @@
 //! by rosbags, `ros2 bag`, Foxglove).
 //!
 //! A topic's type comes from `--topics /a:pkg/msg/Type`, or for a bare `/a` from the
-//! table of our well-known topics (`v2xpnp_nodes::transport::topics`: `/clock`,
+//! table of our well-known topics (`v2xpnp_ros::topics`: `/clock`,
 //! `/tf`, `/tf_static`, `/map/vector`, `/v2x/...`, `/<agent>/lidar/points`, ...).
 //! Without `--topics` it records every topic the transport discovers (the iceoryx2
 //! service list, DDS discovery), checking for new ones twice a second; the first
@@ -24,8 +24,10 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context as _};
 use clap::Args;
 use v2xpnp_msgs::{type_info, TypeInfo};
-use v2xpnp_nodes::transport::{self, topics, Subscriber, Transport, TransportKind};
-use v2xpnp_rosbag::{BagWriter, Qos, Reliability, WriterOptions};
+use v2xpnp_nodes::transport::{self, Subscriber, Transport, TransportKind};
+use v2xpnp_ros::topics;
+use v2xpnp_ros::{Qos, Reliability};
+use v2xpnp_rosbag::{BagWriter, WriterOptions};
 
 /// `v2xpnp record`.
 #[derive(Debug, Args)]

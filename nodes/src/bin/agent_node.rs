@@ -10,10 +10,11 @@
 
 use std::process::ExitCode;
 
+use v2xpnp_nodes::agent::AgentNodeParams;
 use v2xpnp_nodes::agent::{self, AgentNode};
 use v2xpnp_nodes::node::{self, NodeError};
-use v2xpnp_nodes::params::{AgentNodeParams, NodeConfig};
 use v2xpnp_nodes::{clock, transport};
+use v2xpnp_ros::params::NodeConfig;
 
 fn run() -> Result<(), NodeError> {
     let cfg = NodeConfig::from_env("agent_node", "/")?;
@@ -25,7 +26,7 @@ fn run() -> Result<(), NodeError> {
     let stop = node::shutdown_flag()?;
     let runtime = node::load_runtime(&p.model_config, &p.weights, &p.device)?;
     let t = transport::open(
-        node::transport_kind(p.transport),
+        p.transport,
         &transport::TransportOptions::from_env(cfg.name())?,
     )?;
     let clock = clock::open(params.use_sim_time, &*t)?;
@@ -33,10 +34,7 @@ fn run() -> Result<(), NodeError> {
         "{}: {} ({}) on {}, model {}, {} Hz, T = {}: {} + {} -> {}",
         cfg.fqn(),
         p.agent_id,
-        match p.agent_type {
-            v2xpnp_nodes::params::AgentType::Cav => "cav",
-            v2xpnp_nodes::params::AgentType::Rsu => "rsu",
-        },
+        p.agent_type,
         t.kind(),
         runtime.model_id,
         p.step_hz,

@@ -12,10 +12,11 @@
 
 use std::process::ExitCode;
 
+use v2xpnp_nodes::fusion::FusionNodeParams;
 use v2xpnp_nodes::fusion::{self, FusionNode};
 use v2xpnp_nodes::node::{self, NodeError};
-use v2xpnp_nodes::params::{FusionNodeParams, NodeConfig};
 use v2xpnp_nodes::{clock, transport};
+use v2xpnp_ros::params::NodeConfig;
 
 fn run() -> Result<(), NodeError> {
     let cfg = NodeConfig::from_env("fusion_node", "/")?;
@@ -27,7 +28,7 @@ fn run() -> Result<(), NodeError> {
     let stop = node::shutdown_flag()?;
     let runtime = node::load_runtime(&p.model_config, &p.weights, &p.device)?;
     let t = transport::open(
-        node::transport_kind(p.transport),
+        p.transport,
         &transport::TransportOptions::from_env(cfg.name())?,
     )?;
     let clock = clock::open(params.use_sim_time, &*t)?;

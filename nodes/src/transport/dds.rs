@@ -47,7 +47,7 @@ use rustdds::{
     RepresentationIdentifier, Timestamp,
 };
 use v2xpnp_msgs::{RosMessage, TypeInfo};
-use v2xpnp_rosbag::{Durability, History, Qos, Reliability};
+use v2xpnp_ros::{Durability, History, Qos, Reliability};
 
 use super::pacing::Pacer;
 use super::{

@@ -50,7 +50,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::Service as _;
 use v2xpnp_msgs::TypeInfo;
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 use super::{
     check_cdr_le, is_transient_local, now_ns, queue_depth, validate_topic, DiscoveredTopic,

@@ -10,7 +10,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard, Weak};
 use std::time::Duration;
 
 use v2xpnp_msgs::TypeInfo;
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 use super::{
     check_cdr_le, is_transient_local, now_ns, queue_depth, validate_topic, Endpoint, Publisher,

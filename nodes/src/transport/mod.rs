@@ -31,7 +31,7 @@
 //! use v2xpnp_msgs::builtin_interfaces::Time;
 //! use v2xpnp_msgs::rosgraph_msgs::Clock;
 //! use v2xpnp_nodes::transport::{inproc::InprocTransport, TransportExt};
-//! use v2xpnp_rosbag::Qos;
+//! use v2xpnp_ros::Qos;
 //! # fn main() -> Result<(), v2xpnp_nodes::transport::TransportError> {
 //! let bus = InprocTransport::new();
 //! let mut sub = bus.subscriber::<Clock>("/clock", &Qos::default())?;
@@ -46,7 +46,6 @@
 pub mod dds;
 pub mod iceoryx;
 pub mod inproc;
-pub mod topics;
 
 mod pacing;
 
@@ -56,7 +55,7 @@ use std::str::FromStr;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use v2xpnp_msgs::{cdr, CdrError, RosMessage, TypeInfo};
-use v2xpnp_rosbag::Qos;
+use v2xpnp_ros::Qos;
 
 pub use pacing::Pacing;
 
@@ -160,14 +159,18 @@ pub struct Received<T> {
     pub info: SampleInfo,
 }
 
-/// The backends.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// The backends (also a node's `transport` parameter: `iceoryx2` or `dds`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum TransportKind {
-    /// In-process channels.
+    /// In-process channels (tests; a node process refuses it).
     Inproc,
-    /// iceoryx2 shared memory.
+    /// iceoryx2 zero-copy shared memory, inside one host (the default).
+    #[default]
     Iceoryx2,
-    /// DDS (ros2-client over RustDDS).
+    /// ROS 2 DDS through ros2-client, between hosts and to other ROS 2 nodes.
     Dds,
 }
 
@@ -511,7 +514,7 @@ pub(crate) fn now_ns() -> u64 {
 /// The subscriber queue length a QoS asks for: its depth for keep-last (at least 1),
 /// `None` (unbounded) for keep-all.
 pub(crate) fn queue_depth(qos: &Qos) -> Option<usize> {
-    use v2xpnp_rosbag::History;
+    use v2xpnp_ros::History;
     match qos.history {
         History::KeepAll => None,
         _ => Some((qos.depth as usize).max(1)),
@@ -520,7 +523,7 @@ pub(crate) fn queue_depth(qos: &Qos) -> Option<usize> {
 
 /// Whether the QoS is transient-local.
 pub(crate) fn is_transient_local(qos: &Qos) -> bool {
-    qos.durability == v2xpnp_rosbag::Durability::TransientLocal
+    qos.durability == v2xpnp_ros::Durability::TransientLocal
 }
 
 /// Options of every backend, for tools that pick one by name.

@@ -18,7 +18,7 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::{cdr, TypeInfo};
 use v2xpnp_nodes::transport::{Publisher, Subscriber, Transport, TransportError, TransportExt};
-use v2xpnp_rosbag::{History, Qos};
+use v2xpnp_ros::{History, Qos};
 
 /// A backend under test.
 pub struct Backend {

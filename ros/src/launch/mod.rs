@@ -5,7 +5,7 @@
 //! (`cli/src/cmd/launch.rs`); nothing here spawns a process.
 //!
 //! ```
-//! use v2xpnp_nodes::launch::{self, LaunchOptions};
+//! use v2xpnp_ros::launch::{self, LaunchOptions};
 //!
 //! let dir = tempfile::tempdir()?;
 //! let file = dir.path().join("demo.launch.yaml");

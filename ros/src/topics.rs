@@ -1,5 +1,6 @@
-//! The topics of SPEC section 3 with their types and default QoS, for tools that get
-//! a topic name without a type (`v2xpnp record --topics /tf`).
+//! The topics of SPEC section 3: their names (the constants below: every crate
+//! spells a topic through them), types and default QoS, for tools that get a topic
+//! name without a type (`v2xpnp record --topics /tf`).
 //!
 //! | topic | type | QoS |
 //! |---|---|---|
@@ -15,14 +16,42 @@
 //! | `/<ego>/perception/objects` | autoware_perception_msgs/PredictedObjects | reliable 10 |
 //! | `/<ego>/perception/markers` | visualization_msgs/MarkerArray | reliable 10 |
 
+use crate::Qos;
 use v2xpnp_msgs::{type_info, TypeInfo};
-use v2xpnp_rosbag::Qos;
+
+/// `rosgraph_msgs/Clock`: simulated time.
+pub const CLOCK: &str = "/clock";
+/// `tf2_msgs/TFMessage`: moving frames (`map` -> `<agent>/base_link`).
+pub const TF: &str = "/tf";
+/// `tf2_msgs/TFMessage`, transient local: fixed frames (`base_link` -> `lidar`).
+pub const TF_STATIC: &str = "/tf_static";
+/// `v2xpnp_msgs/VectorMap`, transient local: lanes and crosswalks in `map`.
+pub const MAP: &str = "/map/vector";
+/// `v2xpnp_msgs/GroundTruth`: the simulator's objects.
+pub const GROUND_TRUTH: &str = "/ground_truth/objects";
+/// `v2xpnp_msgs/BevFeature`: every agent's compressed feature (one shared topic).
+pub const BEV_FEATURES: &str = "/v2x/bev_features";
+/// `v2xpnp_msgs/AgentState`: every agent's pose and type.
+pub const AGENT_STATES: &str = "/v2x/agent_states";
+/// Per agent, relative to its namespace: `sensor_msgs/PointCloud2`.
+pub const LIDAR_POINTS: &str = "lidar/points";
+/// Per agent: `nav_msgs/Odometry` (pose in `map`).
+pub const ODOMETRY: &str = "localization/odometry";
+/// Per ego: `autoware_perception_msgs/PredictedObjects`.
+pub const OBJECTS: &str = "perception/objects";
+/// Per ego: `visualization_msgs/MarkerArray`.
+pub const MARKERS: &str = "perception/markers";
+
+/// `/<agent>/<suffix>`: a per-agent topic's absolute name.
+pub fn agent_topic(agent: &str, suffix: &str) -> String {
+    format!("/{agent}/{suffix}")
+}
 
 /// A well-known topic: exact (`/clock`) or a suffix after one agent token
 /// (`/<agent>/lidar/points`).
 #[derive(Debug, Clone, Copy)]
 pub struct WellKnown {
-    /// `/clock`, or `/lidar/points` for a per-agent suffix.
+    /// `/clock`, or `lidar/points` for a per-agent suffix.
     pub pattern: &'static str,
     /// Whether `pattern` follows one `/<agent>` token.
     pub per_agent: bool,
@@ -42,67 +71,67 @@ fn reliable100() -> Qos {
 /// The table.
 pub const WELL_KNOWN: &[WellKnown] = &[
     WellKnown {
-        pattern: "/clock",
+        pattern: CLOCK,
         per_agent: false,
         type_name: "rosgraph_msgs/msg/Clock",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/tf",
+        pattern: TF,
         per_agent: false,
         type_name: "tf2_msgs/msg/TFMessage",
         qos: reliable100,
     },
     WellKnown {
-        pattern: "/tf_static",
+        pattern: TF_STATIC,
         per_agent: false,
         type_name: "tf2_msgs/msg/TFMessage",
         qos: Qos::transient_local,
     },
     WellKnown {
-        pattern: "/map/vector",
+        pattern: MAP,
         per_agent: false,
         type_name: "v2xpnp_msgs/msg/VectorMap",
         qos: Qos::transient_local,
     },
     WellKnown {
-        pattern: "/ground_truth/objects",
+        pattern: GROUND_TRUTH,
         per_agent: false,
         type_name: "v2xpnp_msgs/msg/GroundTruth",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/v2x/bev_features",
+        pattern: BEV_FEATURES,
         per_agent: false,
         type_name: "v2xpnp_msgs/msg/BevFeature",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/v2x/agent_states",
+        pattern: AGENT_STATES,
         per_agent: false,
         type_name: "v2xpnp_msgs/msg/AgentState",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/lidar/points",
+        pattern: LIDAR_POINTS,
         per_agent: true,
         type_name: "sensor_msgs/msg/PointCloud2",
         qos: Qos::sensor_data,
     },
     WellKnown {
-        pattern: "/localization/odometry",
+        pattern: ODOMETRY,
         per_agent: true,
         type_name: "nav_msgs/msg/Odometry",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/perception/objects",
+        pattern: OBJECTS,
         per_agent: true,
         type_name: "autoware_perception_msgs/msg/PredictedObjects",
         qos: reliable10,
     },
     WellKnown {
-        pattern: "/perception/markers",
+        pattern: MARKERS,
         per_agent: true,
         type_name: "visualization_msgs/msg/MarkerArray",
         qos: reliable10,
@@ -115,6 +144,7 @@ pub fn well_known(topic: &str) -> Option<&'static WellKnown> {
         if w.per_agent {
             topic
                 .strip_suffix(w.pattern)
+                .and_then(|a| a.strip_suffix('/'))
                 .is_some_and(|agent| agent.len() > 1 && agent[1..].find('/').is_none())
                 && topic.starts_with('/')
         } else {

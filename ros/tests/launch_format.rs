@@ -5,10 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use v2xpnp_nodes::launch::{
+use v2xpnp_ros::launch::{
     self, LaunchDescription, LaunchError, LaunchOptions, ParamArg, ProcessSpec,
 };
-use v2xpnp_nodes::params::ParamValue;
+use v2xpnp_ros::params::ParamValue;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -310,8 +310,7 @@ fn node_command_lines_follow_launch_ros() -> TestResult {
         value: ParamValue::String("007".into())
     }));
     // The node reads back exactly these values.
-    let cfg =
-        v2xpnp_nodes::params::NodeConfig::from_args("agent_node", "/", p.args.iter().cloned())?;
+    let cfg = v2xpnp_ros::params::NodeConfig::from_args("agent_node", "/", p.args.iter().cloned())?;
     assert_eq!(
         cfg.param("id").map(|p| p.value.clone()),
         Some(ParamValue::String("007".into()))
