@@ -29,6 +29,7 @@ use tiny_skia::{
     StrokeDash, Transform,
 };
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
+use v2xpnp_vocab::AgentType;
 
 /// Largest picture side, pixels (a guard against a typo in the extent or scale).
 pub const MAX_SIDE_PX: u32 = 16_384;
@@ -150,28 +151,6 @@ impl BoxStyle {
             dashed: false,
             fill: None,
             heading_tick: true,
-        }
-    }
-}
-
-/// The shape of an agent's marker.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AgentKind {
-    /// A connected automated vehicle: a triangle pointing along its heading.
-    Cav,
-    /// A road-side unit: a square.
-    Rsu,
-}
-
-impl AgentKind {
-    /// The kind of an agent named `name`, from the kind the simulator's metadata gives
-    /// (`cav`, `rsu`, or V2X-Real style `infra`) or else from the name's prefix.
-    pub fn guess(name: &str, kind: Option<&str>) -> Self {
-        let k = kind.unwrap_or(name).to_ascii_lowercase();
-        if k.starts_with("rsu") || k.starts_with("infra") {
-            Self::Rsu
-        } else {
-            Self::Cav
         }
     }
 }
@@ -970,14 +949,14 @@ pub fn draw_agent_marker(
     canvas: &mut BevCanvas,
     xy_m: [f64; 2],
     yaw_rad: f64,
-    kind: AgentKind,
+    kind: AgentType,
     color: Rgba,
     name: &str,
 ) {
     let p = canvas.to_px(xy_m);
     let (symbol, size) = match kind {
-        AgentKind::Cav => (LegendSymbol::Triangle, 16.0),
-        AgentKind::Rsu => (LegendSymbol::Square, 13.0),
+        AgentType::Cav => (LegendSymbol::Triangle, 16.0),
+        AgentType::Rsu => (LegendSymbol::Square, 13.0),
     };
     canvas.draw_symbol_px(p, yaw_rad, symbol, color, size);
     canvas.draw_label([p[0] + size * 0.5 + 6.0, p[1] - 8.0], name, color, 2);
@@ -1013,7 +992,7 @@ pub struct AgentView {
     /// Its name (`cav1`).
     pub name: String,
     /// CAV or RSU.
-    pub kind: AgentKind,
+    pub kind: AgentType,
     /// Its colour (by its index among all of the bag's agents, so that it does not
     /// change when clouds are filtered).
     pub color: Rgba,
@@ -1270,8 +1249,8 @@ pub fn render_snapshot(snapshot: &Snapshot, view: &View) -> Result<BevCanvas> {
     let mut legend = Vec::new();
     for a in &snapshot.agents {
         let symbol = match a.kind {
-            AgentKind::Cav => LegendSymbol::Triangle,
-            AgentKind::Rsu => LegendSymbol::Square,
+            AgentType::Cav => LegendSymbol::Triangle,
+            AgentType::Rsu => LegendSymbol::Square,
         };
         let mut text = a.name.clone();
         if snapshot.ego.as_deref() == Some(a.name.as_str()) {
@@ -1436,9 +1415,9 @@ mod tests {
 
     #[test]
     fn agent_kind_from_metadata_or_name() {
-        assert_eq!(AgentKind::guess("rsu1", None), AgentKind::Rsu);
-        assert_eq!(AgentKind::guess("cav2", None), AgentKind::Cav);
-        assert_eq!(AgentKind::guess("tower", Some("rsu")), AgentKind::Rsu);
-        assert_eq!(AgentKind::guess("rsu9", Some("cav")), AgentKind::Cav);
+        assert_eq!(AgentType::guess("rsu1", None), AgentType::Rsu);
+        assert_eq!(AgentType::guess("cav2", None), AgentType::Cav);
+        assert_eq!(AgentType::guess("tower", Some("rsu")), AgentType::Rsu);
+        assert_eq!(AgentType::guess("rsu9", Some("cav")), AgentType::Cav);
     }
 }

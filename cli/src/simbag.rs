@@ -18,11 +18,9 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
-use nalgebra::Isometry3;
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::geometry_msgs::{
-    Point, Pose, PoseWithCovariance, Quaternion, Transform, TransformStamped, Twist,
-    TwistWithCovariance, Vector3,
+    Point, PoseWithCovariance, TransformStamped, Twist, TwistWithCovariance, Vector3,
 };
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{write_points, Points};
@@ -37,6 +35,7 @@ use v2xpnp_sim::{
     frame_visibility, AgentFrame, AgentSpec, Frame, ObjectState, OcclusionStats, Scenario,
     ScenarioConfig,
 };
+use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
 
 /// Name of the bag metadata record the simulator writes.
 pub const METADATA_NAME: &str = "v2xpnp_sim";
@@ -91,38 +90,6 @@ pub fn stamp(ns: u64) -> Time {
     Time::from_nanos(i64::try_from(ns).unwrap_or(i64::MAX))
 }
 
-/// The `Pose` of `map_from_x`.
-pub fn pose_of(iso: &Isometry3<f64>) -> Pose {
-    let t = iso.translation.vector;
-    let q = iso.rotation.quaternion();
-    Pose {
-        position: Point {
-            x: t.x,
-            y: t.y,
-            z: t.z,
-        },
-        orientation: Quaternion {
-            x: q.i,
-            y: q.j,
-            z: q.k,
-            w: q.w,
-        },
-    }
-}
-
-/// The `Transform` of `parent_from_child`.
-pub fn transform_of(iso: &Isometry3<f64>) -> Transform {
-    let p = pose_of(iso);
-    Transform {
-        translation: Vector3 {
-            x: p.position.x,
-            y: p.position.y,
-            z: p.position.z,
-        },
-        rotation: p.orientation,
-    }
-}
-
 /// A `geometry_msgs/Vector3`.
 pub fn vector3(v: &nalgebra::Vector3<f64>) -> Vector3 {
     Vector3 {
@@ -172,7 +139,7 @@ pub fn tf_static_msg(scenario: &Scenario) -> TFMessage {
             .map(|a| TransformStamped {
                 header: Header::new(t0.clone(), base_frame(&a.name)),
                 child_frame_id: lidar_frame(&a.name),
-                transform: transform_of(&a.base_from_lidar),
+                transform: transform_of_iso(&a.base_from_lidar),
             })
             .collect(),
     }
@@ -202,7 +169,7 @@ pub fn ground_truth_msg(
             GroundTruthObject {
                 id: o.id,
                 object_class: class_code(o.class),
-                pose: pose_of(&o.pose()),
+                pose: pose_of_iso(&o.pose()),
                 dimensions: vector3(&o.size_m),
                 velocity: vector3(&o.velocity_mps),
                 is_static: o.is_static,
@@ -246,7 +213,7 @@ fn agent_msgs(
         loc.tilt_sigma_deg.to_radians(),
         loc.yaw_sigma_deg.to_radians(),
     ];
-    let est = pose_of(&af.pose.est_pose);
+    let est = pose_of_iso(&af.pose.est_pose);
     let odom = Odometry {
         header: Header::new(t.clone(), MAP_FRAME),
         child_frame_id: base_frame(&spec.name),
@@ -265,7 +232,7 @@ fn agent_msgs(
     let tf = TransformStamped {
         header: Header::new(t.clone(), MAP_FRAME),
         child_frame_id: base_frame(&spec.name),
-        transform: transform_of(&af.pose.est_pose),
+        transform: transform_of_iso(&af.pose.est_pose),
     };
     let points = Points {
         xyz_m: cloud.xyz_m,

@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::process::Command;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use v2xpnp_cli::opencood::pcd::encode_pcd_binary;
 use v2xpnp_cli::simbag::{lidar_topic, odometry_topic};
 use v2xpnp_cli::{Cli, Command as CliCommand};
@@ -61,15 +61,7 @@ fn scenario_of(args: &[&str]) -> Scenario {
 }
 
 fn iso_of(p: &Pose) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(p.position.x, p.position.y, p.position.z),
-        UnitQuaternion::from_quaternion(Quaternion::new(
-            p.orientation.w,
-            p.orientation.x,
-            p.orientation.y,
-            p.orientation.z,
-        )),
-    )
+    v2xpnp_vocab::geometry::iso_of_pose(p).unwrap()
 }
 
 fn messages<T: v2xpnp_msgs::RosMessage>(bag: &BagReader, topic: &str) -> Vec<T> {

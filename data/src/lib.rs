@@ -21,14 +21,14 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use v2xpnp_msgs::geometry_msgs::{Pose, Transform};
+use nalgebra::Isometry3;
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, ReadOptions as CloudReadOptions};
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_rosbag::{BagReader, ReadOptions};
+use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 
 /// Errors reading samples.
 #[derive(Debug, thiserror::Error)]
@@ -169,22 +169,6 @@ pub struct ScenarioBag {
     cloud_stamps: Vec<u64>,
 }
 
-fn iso_of_pose(p: &Pose) -> Isometry3<f64> {
-    let q = &p.orientation;
-    Isometry3::from_parts(
-        Translation3::new(p.position.x, p.position.y, p.position.z),
-        UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)),
-    )
-}
-
-fn iso_of_transform(t: &Transform) -> Isometry3<f64> {
-    let q = &t.rotation;
-    Isometry3::from_parts(
-        Translation3::new(t.translation.x, t.translation.y, t.translation.z),
-        UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)),
-    )
-}
-
 /// `/<agent>/lidar/points`.
 pub fn lidar_topic(agent: &str) -> String {
     format!("/{agent}/lidar/points")
@@ -279,7 +263,12 @@ impl ScenarioBag {
                         t.header.frame_id == format!("{}/base_link", a.name)
                             && t.child_frame_id == format!("{}/lidar", a.name)
                     }) {
-                        base_from_lidar[i] = iso_of_transform(&t.transform);
+                        base_from_lidar[i] = iso_of_transform(&t.transform).ok_or_else(|| {
+                            not(format!(
+                                "/tf_static {} -> {}: a non-finite value or a zero quaternion",
+                                t.header.frame_id, t.child_frame_id
+                            ))
+                        })?;
                     }
                 }
             }
@@ -293,10 +282,13 @@ impl ScenarioBag {
             let mut poses = Vec::new();
             for o in reader.messages::<Odometry>(&topic)? {
                 let o = o?;
-                poses.push((
-                    o.msg.header.stamp.as_nanos().max(0) as u64,
-                    iso_of_pose(&o.msg.pose.pose),
-                ));
+                let stamp = o.msg.header.stamp.as_nanos().max(0) as u64;
+                let pose = iso_of_pose(&o.msg.pose.pose).ok_or_else(|| {
+                    not(format!(
+                        "{topic} at {stamp} ns: a non-finite value or a zero quaternion"
+                    ))
+                })?;
+                poses.push((stamp, pose));
             }
             odometry.push(poses);
         }

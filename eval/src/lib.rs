@@ -17,9 +17,8 @@
 //! the paper leaves open. The crate is pure Rust: no tch, no transport.
 //!
 //! ```
-//! use v2xpnp_eval::{
-//!     Box2, CollabMode, Detection, EvalConfig, Evaluator, GroundTruthBox, MethodInfo, Report,
-//! };
+//! use v2xpnp_eval::{Box2, Detection, EvalConfig, Evaluator, GroundTruthBox, MethodInfo, Report};
+//! use v2xpnp_vocab::CollaborationMode;
 //!
 //! // One car driving +x at 10 m/s: future centres at 0.5 s .. 3 s (2 Hz, 6 steps).
 //! let future: Vec<[f64; 2]> = (1..=6).map(|k| [5.0 * k as f64, 0.0]).collect();
@@ -37,7 +36,7 @@
 //! assert_eq!(m.epa, Some(50.0)); // (1 - 0.5 * 1) / 1
 //!
 //! let mut report = Report::new();
-//! report.insert(CollabMode::Vc, MethodInfo::new("v2xpnp", "V2XPnP", true, true), m);
+//! report.insert(CollaborationMode::Vc, MethodInfo::new("v2xpnp", "V2XPnP", true, true), m);
 //! assert!(report.to_table().contains("| V2XPnP |"));
 //! assert!(report.to_json_pretty()?.contains("\"vc\""));
 //! # Ok::<(), v2xpnp_eval::EvalError>(())
@@ -59,8 +58,8 @@ pub use object::{ClassFilter, ClassId, Detection, GroundTruthBox, AUTOWARE_VEHIC
 pub use prediction::{PredictionAccumulator, PredictionConfig};
 pub use range::{isometry2_from_3d, isometry_from_xy_yaw, EvalRange, RangeRule};
 pub use report::{
-    parse_json_report, Calibration, CollabMode, EvalConfig, EvalCounts, Evaluator, JsonReport,
-    MethodInfo, MethodResult, Metrics, Report,
+    parse_json_report, Calibration, EvalConfig, EvalCounts, Evaluator, JsonReport, MethodInfo,
+    MethodResult, Metrics, Report,
 };
 
 /// Errors of this crate.
@@ -113,9 +112,6 @@ pub enum EvalError {
     /// Two evaluators with different settings cannot be merged.
     #[error("cannot merge evaluators with different configurations")]
     ConfigMismatch,
-    /// A collaboration mode name other than vc, ic, v2v, i2i.
-    #[error("unknown collaboration mode {0:?} (expected vc, ic, v2v or i2i)")]
-    UnknownMode(String),
     /// JSON (de)serialisation.
     #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),

@@ -11,11 +11,11 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
-use std::str::FromStr;
 
 use nalgebra::Isometry2;
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Serialize, Serializer};
+use v2xpnp_vocab::CollaborationMode;
 
 use crate::ap::{
     expected_calibration_error, greedy_match_in_order, score_order, ApAccumulator, ReliabilityBin,
@@ -348,72 +348,6 @@ impl Evaluator {
     }
 }
 
-/// V2X collaboration modes (paper section 4.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CollabMode {
-    /// Vehicle-centric: the ego is a CAV and talks to all agents.
-    Vc,
-    /// Infrastructure-centric: the ego is an RSU and talks to all agents.
-    Ic,
-    /// Vehicle-to-vehicle: CAVs only.
-    V2v,
-    /// Infrastructure-to-infrastructure: RSUs only.
-    I2i,
-}
-
-impl CollabMode {
-    /// All modes in the paper's order.
-    pub const ALL: [CollabMode; 4] = [Self::Vc, Self::Ic, Self::V2v, Self::I2i];
-
-    /// The JSON key and command-line spelling: `vc`, `ic`, `v2v`, `i2i`.
-    pub fn key(self) -> &'static str {
-        match self {
-            Self::Vc => "vc",
-            Self::Ic => "ic",
-            Self::V2v => "v2v",
-            Self::I2i => "i2i",
-        }
-    }
-
-    /// The paper's abbreviation: `VC`, `IC`, `V2V`, `I2I`.
-    pub fn label(self) -> &'static str {
-        match self {
-            Self::Vc => "VC",
-            Self::Ic => "IC",
-            Self::V2v => "V2V",
-            Self::I2i => "I2I",
-        }
-    }
-
-    /// A few words on the mode.
-    pub fn description(self) -> &'static str {
-        match self {
-            Self::Vc => "vehicle-centric",
-            Self::Ic => "infrastructure-centric",
-            Self::V2v => "vehicle-to-vehicle",
-            Self::I2i => "infrastructure-to-infrastructure",
-        }
-    }
-}
-
-impl fmt::Display for CollabMode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.label())
-    }
-}
-
-impl FromStr for CollabMode {
-    type Err = EvalError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.key().eq_ignore_ascii_case(s))
-            .ok_or_else(|| EvalError::UnknownMode(s.to_owned()))
-    }
-}
-
 /// A method's row header in the table.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MethodInfo {
@@ -452,7 +386,7 @@ pub struct MethodResult {
 /// methods' insertion order.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Report {
-    sections: Vec<(CollabMode, Vec<MethodResult>)>,
+    sections: Vec<(CollaborationMode, Vec<MethodResult>)>,
 }
 
 /// The JSON report read back: mode key -> method key -> metrics.
@@ -473,7 +407,7 @@ impl Report {
     }
 
     /// Set a method's metrics in a mode (replacing that method's earlier row).
-    pub fn insert(&mut self, mode: CollabMode, method: MethodInfo, metrics: Metrics) {
+    pub fn insert(&mut self, mode: CollaborationMode, method: MethodInfo, metrics: Metrics) {
         let pos = match self.sections.iter().position(|(m, _)| *m == mode) {
             Some(pos) => pos,
             None => {
@@ -493,7 +427,7 @@ impl Report {
     }
 
     /// A method's metrics in a mode.
-    pub fn get(&self, mode: CollabMode, method_key: &str) -> Option<&Metrics> {
+    pub fn get(&self, mode: CollaborationMode, method_key: &str) -> Option<&Metrics> {
         self.rows(mode)
             .iter()
             .find(|r| r.method.key == method_key)
@@ -501,7 +435,7 @@ impl Report {
     }
 
     /// The rows of one mode (empty when absent).
-    pub fn rows(&self, mode: CollabMode) -> &[MethodResult] {
+    pub fn rows(&self, mode: CollaborationMode) -> &[MethodResult] {
         self.sections
             .iter()
             .find(|(m, _)| *m == mode)
@@ -510,7 +444,7 @@ impl Report {
     }
 
     /// The modes present, in the paper's order.
-    pub fn modes(&self) -> impl Iterator<Item = CollabMode> + '_ {
+    pub fn modes(&self) -> impl Iterator<Item = CollaborationMode> + '_ {
         self.sections.iter().map(|(m, _)| *m)
     }
 
@@ -543,7 +477,7 @@ impl Serialize for Report {
         }
         let mut map = serializer.serialize_map(Some(self.sections.len()))?;
         for (mode, rows) in &self.sections {
-            map.serialize_entry(mode.key(), &Rows(rows))?;
+            map.serialize_entry(mode.name(), &Rows(rows))?;
         }
         map.end()
     }
@@ -933,17 +867,17 @@ mod tests {
         };
         let mut r = Report::new();
         r.insert(
-            CollabMode::V2v,
+            CollaborationMode::V2v,
             MethodInfo::new("v2xpnp", "V2XPnP", true, true),
             m,
         );
         r.insert(
-            CollabMode::Vc,
+            CollaborationMode::Vc,
             MethodInfo::new("no_fusion", "No Fusion", false, true),
             Metrics::default(),
         );
         r.insert(
-            CollabMode::Vc,
+            CollaborationMode::Vc,
             MethodInfo::new("v2xpnp", "V2XPnP", true, true),
             m,
         );
@@ -962,7 +896,7 @@ mod tests {
         );
         assert_eq!(
             back["vc"]["v2xpnp"],
-            *r.get(CollabMode::Vc, "v2xpnp").unwrap()
+            *r.get(CollaborationMode::Vc, "v2xpnp").unwrap()
         );
         let raw: serde_json::Value = serde_json::from_str(&json).unwrap();
         let keys: Vec<&String> = raw["vc"]["v2xpnp"].as_object().unwrap().keys().collect();
@@ -1030,20 +964,26 @@ mod tests {
             ..Metrics::default()
         };
         r.insert(
-            CollabMode::Vc,
+            CollaborationMode::Vc,
             MethodInfo::new("v2xpnp", "V2XPnP", true, true),
             m,
         );
-        assert_eq!(r.rows(CollabMode::Vc).len(), 2);
-        assert_eq!(r.get(CollabMode::Vc, "v2xpnp"), Some(&m));
+        assert_eq!(r.rows(CollaborationMode::Vc).len(), 2);
+        assert_eq!(r.get(CollaborationMode::Vc, "v2xpnp"), Some(&m));
         assert_eq!(
             r.modes().collect::<Vec<_>>(),
-            vec![CollabMode::Vc, CollabMode::V2v]
+            vec![CollaborationMode::Vc, CollaborationMode::V2v]
         );
-        assert_eq!("V2V".parse::<CollabMode>().unwrap(), CollabMode::V2v);
-        assert_eq!("i2i".parse::<CollabMode>().unwrap(), CollabMode::I2i);
-        assert!("v2x".parse::<CollabMode>().is_err());
-        assert!(r.rows(CollabMode::Ic).is_empty());
+        assert_eq!(
+            "V2V".parse::<CollaborationMode>().unwrap(),
+            CollaborationMode::V2v
+        );
+        assert_eq!(
+            "i2i".parse::<CollaborationMode>().unwrap(),
+            CollaborationMode::I2i
+        );
+        assert!("v2x".parse::<CollaborationMode>().is_err());
+        assert!(r.rows(CollaborationMode::Ic).is_empty());
     }
 
     #[test]

@@ -42,7 +42,7 @@ pub struct ModelConfig {
     pub loss: LossConfig,
 }
 
-/// The BEV grid in the agent's `lidar` frame (x forward, y left), metres.
+/// The BEV grid in the agent's model frame (x forward, y left), metres.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridConfig {
@@ -217,7 +217,7 @@ pub struct HeadConfig {
 pub struct AnchorConfig {
     /// Sizes `[l, w, h]` (m): vehicle 3.9 x 1.6 x 1.56 in V2X-Real.
     pub sizes: Vec<[f64; 3]>,
-    /// Anchor centre height in the lidar frame (m).
+    /// Anchor centre height in the model frame (m).
     pub z_center_m: f64,
     /// Rotations (degrees): [0, 90].
     pub rotations_deg: Vec<f64>,

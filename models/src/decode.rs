@@ -5,11 +5,12 @@
 //! boxes decoded from their residuals ([`crate::box_coder::decode`]), trajectories
 //! made absolute (decoded box centre + the head's relative positions), then rotated
 //! NMS ([`crate::nms::nms`], IoU `post.nms_iou`) down to `post.max_detections`.
-//! Boxes with a non-finite value are dropped. The yaw is wrapped to `[-pi, pi)`.
-//! Everything is in the frame of the grid the heads ran on (the ego's `lidar` frame
+//! Boxes with a non-finite value are dropped. The yaw is wrapped to `(-pi, pi]`.
+//! Everything is in the frame of the grid the heads ran on (the ego's model frame
 //! for `EgoFusion`).
 
 use tch::{Device, Kind, Tensor};
+use v2xpnp_vocab::wrap_angle;
 
 use crate::anchors::Anchors;
 use crate::box_coder;
@@ -37,18 +38,6 @@ fn values(t: &Tensor) -> Result<Vec<f32>, ModelError> {
         .f_to_kind(Kind::Float)?
         .f_reshape([-1])?;
     Ok(Vec::<f32>::try_from(&flat)?)
-}
-
-/// Wraps an angle to `[-pi, pi)`.
-fn wrap_angle(a: f32) -> f32 {
-    let tau = std::f32::consts::TAU;
-    let w = (a + std::f32::consts::PI).rem_euclid(tau) - std::f32::consts::PI;
-    // rem_euclid can round to tau itself.
-    if w >= std::f32::consts::PI {
-        w - tau
-    } else {
-        w
-    }
 }
 
 /// Decodes every batch element.
@@ -112,7 +101,15 @@ pub fn decode(
             let mut cand_scores = Vec::with_capacity(scores.len());
             let mut cand_rows = Vec::with_capacity(scores.len());
             for (i, c) in boxes.chunks_exact(7).enumerate() {
-                let bx = [c[0], c[1], c[2], c[3], c[4], c[5], wrap_angle(c[6])];
+                let bx = [
+                    c[0],
+                    c[1],
+                    c[2],
+                    c[3],
+                    c[4],
+                    c[5],
+                    wrap_angle(f64::from(c[6])) as f32,
+                ];
                 let tr = &traj[i * steps * 2..(i + 1) * steps * 2];
                 if bx.iter().chain(tr).all(|v| v.is_finite()) {
                     cand_boxes.push(bx);
@@ -251,8 +248,8 @@ mod tests {
 
     #[test]
     fn yaw_wraps_and_mismatched_anchors_are_an_error() {
-        assert!((wrap_angle(3.0 * std::f32::consts::PI) + std::f32::consts::PI).abs() < 1e-5);
-        assert!((wrap_angle(-0.5) + 0.5).abs() < 1e-7);
+        assert!((wrap_angle(3.0 * std::f64::consts::PI).abs() - std::f64::consts::PI).abs() < 1e-9);
+        assert!((wrap_angle(-0.5) + 0.5).abs() < 1e-12);
         let cfg = small_cfg();
         let anchors = Anchors::new(&cfg.anchors, &cfg.grid);
         let lite = ModelConfig::lite();

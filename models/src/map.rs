@@ -5,7 +5,7 @@
 //! # Map input ([`MapInput::build`])
 //!
 //! 1. Every polyline (lane type, points in the `map` frame) is moved into the ego's
-//!    `lidar` frame by `ego_from_map = (x, y, yaw)`: `p_e = R(yaw) p_m + (x, y)`.
+//!    model frame by `ego_from_map = (x, y, yaw)`: `p_e = R(yaw) p_m + (x, y)`.
 //!    Repeated points are dropped and segments longer than [`MAX_WAYPOINT_SPACING_M`]
 //!    are split evenly, so sparse maps get waypoints at most that far apart (the
 //!    simulator's maps are already 1 m apart and are kept as they are).
@@ -466,7 +466,7 @@ impl Pieces {
 impl MapInput {
     /// Builds the map input of one ego (see the module docs for every step).
     ///
-    /// `ego_from_map` is the map frame's pose in the ego's `lidar` frame, `(x, y, yaw)`:
+    /// `ego_from_map` is the map frame's pose in the ego's model frame, `(x, y, yaw)`:
     /// a map point `p` is at `R(yaw) p + (x, y)` for the ego.
     ///
     /// # Shapes

@@ -80,7 +80,7 @@ impl AgentEncoder {
         })
     }
 
-    /// The BEV feature of one sweep (points in the agent's `lidar` frame).
+    /// The BEV feature of one sweep (points in the agent's model frame).
     ///
     /// # Shapes
     /// returns `[1, C, H, W]`.
@@ -114,7 +114,7 @@ impl AgentEncoder {
 
     /// Warps `T` past features of one agent into its current frame.
     ///
-    /// `current_from_past[k]` is frame `k`'s lidar pose in the current lidar frame as
+    /// `current_from_past[k]` is frame `k`'s model-frame pose in the current model frame as
     /// `(dx, dy, dyaw)`; the current frame itself is `(0, 0, 0)` and is copied exactly.
     ///
     /// # Shapes
@@ -187,7 +187,7 @@ pub enum FusionMode {
 pub struct FusionInput<'a> {
     /// `[B, N, C / r, H, W]` received features; agent 0 is the ego.
     pub features: Tensor,
-    /// `ego_from_agent[b][i]`: agent `i`'s lidar pose in the ego's lidar frame,
+    /// `ego_from_agent[b][i]`: agent `i`'s model frame in the ego's model frame,
     /// `(dx, dy, dyaw)`; the ego's own is `(0, 0, 0)`.
     pub ego_from_agent: Vec<Vec<(f64, f64, f64)>>,
     /// `[B, N]` i64: 0 CAV, 1 RSU.
@@ -452,8 +452,8 @@ pub struct MultiStepInput<'a> {
     /// `[B, N, T, C / r, H, W]`: each agent's compressed backbone maps of its last
     /// `T` frames, oldest first (zeros where a frame is missing); agent 0 is the ego.
     pub features: Tensor,
-    /// `ego_from_frame[b][i][k]`: agent `i`'s frame `k` lidar pose in the ego's
-    /// current lidar frame (`(0, 0, 0)` for missing frames).
+    /// `ego_from_frame[b][i][k]`: agent `i`'s frame `k` model frame in the ego's
+    /// current model frame (`(0, 0, 0)` for missing frames).
     pub ego_from_frame: Vec<Vec<Vec<(f64, f64, f64)>>>,
     /// `[B, N, T]` f32: each frame's age relative to that agent's current frame.
     pub ages_secs: Tensor,

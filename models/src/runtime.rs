@@ -1,10 +1,8 @@
 //! The network as the nodes and `v2xpnp eval` run it, one step at a time.
 //!
-//! - The **model frame** of an agent is its `base_link` (on the ground under a CAV, at
-//!   the foot of an RSU pole) levelled to its yaw and raised by
-//!   [`MODEL_FRAME_HEIGHT_M`], so a 5 m RSU and a 1.9 m CAV roof LiDAR see the road at
-//!   the same `z` and share one grid, one voxelizer range and one anchor height.
-//!   [`Pose2`] is that frame's pose in `map`; [`points_to_model`] moves a cloud into it.
+//! - Every input is in an agent's **model frame** (`v2xpnp_vocab::geometry`: its
+//!   `base_link` levelled and raised by `MODEL_FRAME_HEIGHT_M`; `Pose2` is its pose in
+//!   `map`, `points_to_model` moves a cloud into it).
 //! - [`Runtime`] holds one variable store with both halves. [`Runtime::encode_frame`]
 //!   turns one sweep into its BEV feature (what an agent caches per frame);
 //!   [`Runtime::agent_feature`] fuses a history of those frames into the compressed
@@ -18,8 +16,8 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use tch::{nn, Device, Kind, Tensor};
+use v2xpnp_vocab::{fnv1a, wrap_angle, Pose2, FNV_OFFSET};
 
 use crate::anchors::Anchors;
 use crate::config::ModelConfig;
@@ -29,114 +27,10 @@ use crate::head::HeadOutput;
 use crate::map::{MapBatch, MapInput, MapPolyline};
 use crate::network::{mask_tensor, FusionInput, FusionMode, MultiStepInput, V2xpnp};
 
-/// Height of every agent's model frame above its `base_link` (m).
-pub const MODEL_FRAME_HEIGHT_M: f64 = 1.9;
-
-/// Agent type codes (as `v2xpnp_msgs/BevFeature.agent_type`).
-pub const AGENT_CAV: u8 = 0;
-/// RSU.
-pub const AGENT_RSU: u8 = 1;
-
 fn invalid(what: &str, reason: impl Into<String>) -> ModelError {
     ModelError::InvalidInput {
         what: what.to_string(),
         reason: reason.into(),
-    }
-}
-
-/// Wraps an angle to `(-pi, pi]`.
-pub fn wrap_angle(a: f64) -> f64 {
-    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if w <= -std::f64::consts::PI {
-        w + std::f64::consts::TAU
-    } else {
-        w
-    }
-}
-
-/// A levelled pose in `map`: position (m) and yaw (rad).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose2 {
-    /// x in map (m).
-    pub x: f64,
-    /// y in map (m).
-    pub y: f64,
-    /// z in map (m).
-    pub z: f64,
-    /// Yaw (rad, counter-clockwise from the map's x axis).
-    pub yaw: f64,
-}
-
-impl Pose2 {
-    /// The model frame of an agent whose `base_link` is at `map_from_base`.
-    pub fn model_frame(map_from_base: &Isometry3<f64>) -> Self {
-        let t = map_from_base.translation.vector;
-        let (_, _, yaw) = map_from_base.rotation.euler_angles();
-        Self {
-            x: t.x,
-            y: t.y,
-            z: t.z + MODEL_FRAME_HEIGHT_M,
-            yaw,
-        }
-    }
-
-    /// As an isometry (`map_from_frame`).
-    pub fn isometry(&self) -> Isometry3<f64> {
-        Isometry3::from_parts(
-            Translation3::new(self.x, self.y, self.z),
-            UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw),
-        )
-    }
-
-    /// `other`'s pose in this frame, planar: `(dx, dy, dyaw)`.
-    pub fn relative(&self, other: &Pose2) -> (f64, f64, f64) {
-        let [x, y] = self.to_local([other.x, other.y]);
-        (x, y, wrap_angle(other.yaw - self.yaw))
-    }
-
-    /// A map point in this frame (planar).
-    pub fn to_local(&self, p: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.yaw.sin_cos();
-        let (dx, dy) = (p[0] - self.x, p[1] - self.y);
-        [c * dx + s * dy, -s * dx + c * dy]
-    }
-
-    /// A point of this frame in map (planar).
-    pub fn to_map(&self, p: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.yaw.sin_cos();
-        [self.x + c * p[0] - s * p[1], self.y + s * p[0] + c * p[1]]
-    }
-
-    /// Planar distance to another pose (m).
-    pub fn distance(&self, other: &Pose2) -> f64 {
-        (self.x - other.x).hypot(self.y - other.y)
-    }
-}
-
-/// Moves a cloud from the LiDAR frame (at `map_from_lidar`) into the model frame
-/// `frame`, appending to `out`; non-finite points are skipped.
-pub fn points_to_model(
-    map_from_lidar: &Isometry3<f64>,
-    frame: &Pose2,
-    xyz: &[[f32; 3]],
-    intensity: &[f32],
-    out_xyz: &mut Vec<[f32; 3]>,
-    out_intensity: &mut Vec<f32>,
-) {
-    let m = (frame.isometry().inverse() * map_from_lidar).to_homogeneous();
-    let r = |i: usize, j: usize| m[(i, j)] as f32;
-    out_xyz.reserve(xyz.len());
-    out_intensity.reserve(xyz.len());
-    for (k, p) in xyz.iter().enumerate() {
-        if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
-            continue;
-        }
-        out_xyz.push([
-            r(0, 0) * p[0] + r(0, 1) * p[1] + r(0, 2) * p[2] + r(0, 3),
-            r(1, 0) * p[0] + r(1, 1) * p[1] + r(1, 2) * p[2] + r(1, 3),
-            r(2, 0) * p[0] + r(2, 1) * p[1] + r(2, 2) * p[2] + r(2, 3),
-        ]);
-        out_intensity.push(intensity.get(k).copied().unwrap_or(0.0));
     }
 }
 
@@ -269,7 +163,7 @@ impl History {
 /// One agent's feature as the ego fuses it.
 #[derive(Debug)]
 pub struct AgentFeature {
-    /// [`AGENT_CAV`] or [`AGENT_RSU`].
+    /// `v2xpnp_vocab::AgentType::code`.
     pub agent_type: u8,
     /// The agent's model frame in map at the feature's stamp.
     pub pose: Pose2,
@@ -291,7 +185,7 @@ pub struct SentFrame {
 /// One agent's frames as the ego fuses them in multi-step communication.
 #[derive(Debug)]
 pub struct AgentFrames {
-    /// [`AGENT_CAV`] or [`AGENT_RSU`].
+    /// `v2xpnp_vocab::AgentType::code`.
     pub agent_type: u8,
     /// The `T` history slots, oldest first; the last (current) one must be present.
     pub frames: Vec<Option<SentFrame>>,
@@ -346,13 +240,6 @@ impl Detection {
     }
 }
 
-/// A short stable hash (FNV-1a 64) for model ids.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 /// Both halves of the network with their weights, ready for inference.
 #[derive(Debug)]
 pub struct Runtime {
@@ -387,7 +274,7 @@ impl Runtime {
                     file: path.display().to_string(),
                     reason: e.to_string(),
                 })?;
-                format!("{}-{:016x}", cfg.name, fnv1a(&bytes))
+                format!("{}-{:016x}", cfg.name, fnv1a(FNV_OFFSET, &bytes))
             }
             None => format!("{}-untrained", cfg.name),
         };
@@ -671,24 +558,13 @@ impl Runtime {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use v2xpnp_vocab::{points_to_model, AgentType, MODEL_FRAME_HEIGHT_M};
+
     use super::*;
 
     fn pose(x: f64, y: f64, yaw: f64) -> Pose2 {
         Pose2 { x, y, z: 0.0, yaw }
-    }
-
-    #[test]
-    fn relative_poses_and_points_agree() {
-        let a = pose(10.0, 5.0, 0.5);
-        let b = pose(-3.0, 8.0, -2.0);
-        let (dx, dy, dyaw) = a.relative(&b);
-        // b's origin seen from a, then back to map.
-        let back = a.to_map([dx, dy]);
-        assert!((back[0] - b.x).abs() < 1e-9 && (back[1] - b.y).abs() < 1e-9);
-        assert!((wrap_angle(a.yaw + dyaw) - b.yaw).abs() < 1e-9);
-        let p = [4.0, -7.0];
-        let q = a.to_map(a.to_local(p));
-        assert!((q[0] - p[0]).abs() < 1e-9 && (q[1] - p[1]).abs() < 1e-9);
     }
 
     #[test]
@@ -791,12 +667,12 @@ mod tests {
         assert_eq!(feat.size(), vec![1, cr, h, w]);
         let agents = [
             AgentFeature {
-                agent_type: AGENT_CAV,
+                agent_type: AgentType::Cav.code(),
                 pose: p,
                 feature: feat.shallow_clone(),
             },
             AgentFeature {
-                agent_type: AGENT_RSU,
+                agent_type: AgentType::Rsu.code(),
                 pose: pose(10.0, 0.0, 1.0),
                 feature: feat.shallow_clone(),
             },
@@ -805,7 +681,7 @@ mod tests {
         let b = rt.fuse(&agents, None).unwrap();
         assert_eq!(a, b);
         let bad = [AgentFeature {
-            agent_type: AGENT_CAV,
+            agent_type: AgentType::Cav.code(),
             pose: p,
             feature: Tensor::zeros([3], (Kind::Float, Device::Cpu)),
         }];
@@ -828,11 +704,11 @@ mod tests {
         };
         let agents = [
             AgentFrames {
-                agent_type: AGENT_CAV,
+                agent_type: AgentType::Cav.code(),
                 frames: frames(false, 0, p),
             },
             AgentFrames {
-                agent_type: AGENT_RSU,
+                agent_type: AgentType::Rsu.code(),
                 frames: frames(true, 0, pose(10.0, 0.0, 1.0)),
             },
         ];
@@ -841,14 +717,14 @@ mod tests {
         let mut short = frames(false, 0, p);
         short.pop();
         let bad = [AgentFrames {
-            agent_type: AGENT_CAV,
+            agent_type: AgentType::Cav.code(),
             frames: short,
         }];
         assert!(rt.fuse_multi_step(&bad, None).is_err());
         let mut no_current = frames(false, 0, p);
         *no_current.last_mut().unwrap() = None;
         let bad = [AgentFrames {
-            agent_type: AGENT_CAV,
+            agent_type: AgentType::Cav.code(),
             frames: no_current,
         }];
         assert!(rt.fuse_multi_step(&bad, None).is_err());

@@ -154,7 +154,7 @@ impl Voxelizer {
         }
     }
 
-    /// Voxelizes one cloud: `points` `[n]` xyz in the agent's `lidar` frame and their
+    /// Voxelizes one cloud: `points` `[n]` xyz in the agent's model frame and their
     /// `intensity` `[n]`.
     ///
     /// # Shapes

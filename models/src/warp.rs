@@ -1,7 +1,7 @@
 //! Warping BEV maps between agents' grids by a planar relative pose, with
 //! `grid_sample` (bilinear, zero padding, `align_corners = false`).
 //!
-//! Every agent's map covers the same grid (`GridConfig`) in its own `lidar` frame:
+//! Every agent's map covers the same grid (`GridConfig`) in its own model frame:
 //! column `c` spans `x_min + c * res .. + res`, row `r` spans `y_min + r * res .. + res`.
 //! `grid_sample`'s normalised coordinates are `u = -1` at the left edge of column 0 and
 //! `+1` at the right edge of the last column (likewise `v` for rows, growing with `y`),

@@ -30,7 +30,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::Isometry3;
-use v2xpnp_models::runtime::{points_to_model, History, Pose2, Runtime};
+use serde::{Deserialize, Serialize};
+use v2xpnp_models::runtime::{History, Runtime};
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::feature::{self, Codec, Dtype, Shape};
 use v2xpnp_msgs::geometry_msgs::Twist;
@@ -40,19 +41,17 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
+use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::Qos;
+use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform, pose_of_iso};
+use v2xpnp_vocab::{points_to_model, AgentType, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
-use crate::convert::{iso_of_pose, iso_of_transform, pose_of_iso, pose_of_pose2};
 use crate::drops::Drops;
-use crate::node::{drain, Result};
-use serde::{Deserialize, Serialize};
-use v2xpnp_ros::params::{NodeConfig, ParamsError};
-use v2xpnp_vocab::AgentType;
-
-use crate::node::{check, check_agent, check_transport};
-use crate::transport::TransportKind;
-use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
+use crate::node::{check, check_agent, check_transport, drain, Result};
+use crate::transport::{
+    Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
+};
 
 /// Odometry farther than this from a cloud's stamp is not used for it (ns).
 pub const ODOMETRY_TOLERANCE_NS: i64 = 100_000_000;
@@ -614,7 +613,7 @@ impl<'r> AgentNode<'r> {
             agent_type: self.p.agent_type.code(),
             sequence: self.sequence,
             model_id: self.runtime.model_id.clone(),
-            pose: pose_of_pose2(&frame),
+            pose: frame.to_pose(),
             x_min_m: cfg.grid.x_min_m as f32,
             x_max_m: cfg.grid.x_max_m as f32,
             y_min_m: cfg.grid.y_min_m as f32,

@@ -16,94 +16,17 @@
 //!   travel; `confidence` = the score.
 //! - `shape`: `BOUNDING_BOX`, `dimensions` = (length, width, height).
 
-use nalgebra::{Isometry3, Quaternion as NQuaternion, Translation3, UnitQuaternion};
-use v2xpnp_models::runtime::{Detection, Pose2};
+use v2xpnp_models::runtime::Detection;
 use v2xpnp_msgs::autoware_perception_msgs::{
     ObjectClassification, PredictedObject, PredictedObjectKinematics, PredictedObjects,
     PredictedPath, Shape,
 };
 use v2xpnp_msgs::builtin_interfaces::{Duration as RosDuration, Time};
-use v2xpnp_msgs::geometry_msgs::{Point, Pose, Quaternion, Transform, Vector3};
+use v2xpnp_msgs::geometry_msgs::{Point, Pose, Vector3};
 use v2xpnp_msgs::std_msgs::{ColorRGBA, Header};
 use v2xpnp_msgs::unique_identifier_msgs::UUID;
 use v2xpnp_msgs::visualization_msgs::{Marker, MarkerArray};
-
-/// An isometry from a ROS pose; `None` when a value is not finite or the quaternion
-/// is (near) zero. The quaternion is normalized.
-pub fn iso_of_pose(p: &Pose) -> Option<Isometry3<f64>> {
-    iso_of(
-        [p.position.x, p.position.y, p.position.z],
-        [
-            p.orientation.w,
-            p.orientation.x,
-            p.orientation.y,
-            p.orientation.z,
-        ],
-    )
-}
-
-/// An isometry from a ROS transform (as [`iso_of_pose`]).
-pub fn iso_of_transform(t: &Transform) -> Option<Isometry3<f64>> {
-    iso_of(
-        [t.translation.x, t.translation.y, t.translation.z],
-        [t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z],
-    )
-}
-
-fn iso_of(t: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
-    if !t.iter().chain(&q).all(|v| v.is_finite()) {
-        return None;
-    }
-    let q = NQuaternion::new(q[0], q[1], q[2], q[3]);
-    if q.norm() < 1e-6 {
-        return None;
-    }
-    Some(Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_quaternion(q),
-    ))
-}
-
-/// A ROS pose of an isometry.
-pub fn pose_of_iso(iso: &Isometry3<f64>) -> Pose {
-    let t = iso.translation.vector;
-    let q = iso.rotation.quaternion();
-    Pose {
-        position: Point {
-            x: t.x,
-            y: t.y,
-            z: t.z,
-        },
-        orientation: Quaternion {
-            x: q.i,
-            y: q.j,
-            z: q.k,
-            w: q.w,
-        },
-    }
-}
-
-/// The ROS pose of a model frame (levelled: yaw only).
-pub fn pose_of_pose2(p: &Pose2) -> Pose {
-    Pose::from_xyz_yaw(p.x, p.y, p.z, p.yaw)
-}
-
-/// The model frame a ROS pose describes (position and yaw; roll and pitch are
-/// dropped, as a model frame is levelled).
-pub fn pose2_of_pose(p: &Pose) -> Pose2 {
-    Pose2 {
-        x: p.position.x,
-        y: p.position.y,
-        z: p.position.z,
-        yaw: p.orientation.yaw(),
-    }
-}
-
-fn fnv1a(seed: u64, bytes: &[u8]) -> u64 {
-    bytes.iter().fold(seed, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    })
-}
+use v2xpnp_vocab::{fnv1a, FNV_OFFSET};
 
 /// The object id of detection `index` of the ego `ego`'s step at `stamp_ns`.
 pub fn object_uuid(ego: &str, stamp_ns: i64, index: usize) -> UUID {
@@ -111,7 +34,7 @@ pub fn object_uuid(ego: &str, stamp_ns: i64, index: usize) -> UUID {
     key.extend_from_slice(ego.as_bytes());
     key.extend_from_slice(&stamp_ns.to_le_bytes());
     key.extend_from_slice(&(index as u64).to_le_bytes());
-    let a = fnv1a(0xcbf2_9ce4_8422_2325, &key);
+    let a = fnv1a(FNV_OFFSET, &key);
     let b = fnv1a(a ^ 0x9e37_79b9_7f4a_7c15, &key);
     let mut uuid = [0u8; 16];
     uuid[..8].copy_from_slice(&a.to_be_bytes());
@@ -293,6 +216,9 @@ pub fn markers(detections: &[Detection], stamp_ns: i64) -> MarkerArray {
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
+    use v2xpnp_msgs::geometry_msgs::Quaternion;
+    use v2xpnp_vocab::Pose2;
+
     use super::*;
 
     fn det(x: f64, score: f32) -> Detection {
@@ -357,19 +283,19 @@ mod tests {
             z: 1.9,
             yaw: 2.5,
         };
-        let back = pose2_of_pose(&pose_of_pose2(&p));
+        let back = Pose2::of_pose(&p.to_pose());
         assert!((back.yaw - p.yaw).abs() < 1e-12 && back.x == p.x && back.z == p.z);
-        let mut bad = pose_of_pose2(&p);
+        let mut bad = p.to_pose();
         bad.orientation.w = f64::NAN;
-        assert!(iso_of_pose(&bad).is_none());
+        assert!(v2xpnp_vocab::geometry::iso_of_pose(&bad).is_none());
         bad.orientation = Quaternion {
             x: 0.0,
             y: 0.0,
             z: 0.0,
             w: 0.0,
         };
-        assert!(iso_of_pose(&bad).is_none());
-        let iso = iso_of_pose(&pose_of_pose2(&p)).unwrap();
+        assert!(v2xpnp_vocab::geometry::iso_of_pose(&bad).is_none());
+        let iso = v2xpnp_vocab::geometry::iso_of_pose(&p.to_pose()).unwrap();
         assert!((Pose2::model_frame(&iso).yaw - p.yaw).abs() < 1e-9);
     }
 }

@@ -31,6 +31,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use serde::{Deserialize, Serialize};
 use tch::Tensor;
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
@@ -38,19 +39,17 @@ use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::feature::{self, Shape};
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
 use v2xpnp_msgs::visualization_msgs::MarkerArray;
+use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::Qos;
+use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
-use crate::convert::{markers, pose2_of_pose, predicted_objects};
+use crate::convert::{markers, predicted_objects};
 use crate::drops::Drops;
-use crate::node::{drain, Result};
-use serde::{Deserialize, Serialize};
-use v2xpnp_ros::params::{NodeConfig, ParamsError};
-use v2xpnp_vocab::{AgentType, CollaborationMode};
-
-use crate::node::{check, check_agent, check_transport};
-use crate::transport::TransportKind;
-use crate::transport::{Transport, TransportError, TransportExt, TypedPublisher, TypedSubscriber};
+use crate::node::{check, check_agent, check_transport, drain, Result};
+use crate::transport::{
+    Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
+};
 
 /// Features of different agents this close in time belong to the same step (ns).
 pub const STEP_MATCH_NS: i64 = 100_000_000;
@@ -519,7 +518,7 @@ impl<'r> FusionNode<'r> {
                 return;
             }
         };
-        let ego_pose = pose2_of_pose(&ego.msg.pose);
+        let ego_pose = Pose2::of_pose(&ego.msg.pose);
         let max_delay = self.max_delay_ns();
         let mut report = FusionReport {
             stamp_ns: t,
@@ -591,7 +590,7 @@ impl<'r> FusionNode<'r> {
                 ));
                 continue;
             }
-            let pose = pose2_of_pose(&m.pose);
+            let pose = Pose2::of_pose(&m.pose);
             let d = ego_pose.distance(&pose);
             if d.is_nan() || d > self.p.comm_range_m {
                 dropped.push((

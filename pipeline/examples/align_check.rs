@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 
 use v2xpnp_data::{SampleConfig, ScenarioBag};
-use v2xpnp_pipeline::scene::{Mode, ModelSweep};
+use v2xpnp_pipeline::scene::{participants, ModelSweep};
+use v2xpnp_vocab::CollaborationMode;
 
 fn inside(p: [f64; 3], o: &v2xpnp_data::GtObject) -> bool {
     let (s, c) = o.yaw_rad.sin_cos();
@@ -25,7 +26,7 @@ fn main() -> anyhow::Result<()> {
     let cfg = SampleConfig::default();
     let t = bag.step_stamps(&cfg)[k];
     let objects = bag.objects_at(t, &cfg);
-    let (ego, _) = Mode::Vc.participants(&bag).context("no VC ego")?;
+    let (ego, _) = participants(CollaborationMode::Vc, &bag).context("no VC ego")?;
     let ego_s = ModelSweep::from_sweep(&bag.sweep(ego, t)?.context("no ego sweep")?);
     for a in 0..bag.agents.len() {
         let Some(raw) = bag.sweep(a, t)? else {

@@ -9,9 +9,11 @@ use anyhow::Context as _;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_eval::iou::{iou, Box2};
 use v2xpnp_models::network::FusionMode;
-use v2xpnp_models::runtime::{wrap_angle, AgentFeature, FrameFeature, Runtime};
+use v2xpnp_models::runtime::{AgentFeature, FrameFeature, Runtime};
 use v2xpnp_models::ModelConfig;
-use v2xpnp_pipeline::scene::{agent_type, is_vehicle, map_polylines, Mode, ModelSweep};
+use v2xpnp_pipeline::scene::{agent_type, is_vehicle, map_polylines, participants, ModelSweep};
+use v2xpnp_vocab::wrap_angle;
+use v2xpnp_vocab::CollaborationMode;
 
 fn pct(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
@@ -46,7 +48,7 @@ fn main() -> anyhow::Result<()> {
     for path in &args[2..] {
         let bag = ScenarioBag::open(&PathBuf::from(path))?;
         let map = bag.map.as_ref().map(map_polylines);
-        let (ego, _) = Mode::Vc.participants(&bag).context("no VC ego")?;
+        let (ego, _) = participants(CollaborationMode::Vc, &bag).context("no VC ego")?;
         let ego_name = bag.agents[ego].name.clone();
         for t in bag.step_stamps(&sample_cfg) {
             let objects = bag.objects_at(t, &sample_cfg);

@@ -8,8 +8,9 @@ use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::runtime::Runtime;
 use v2xpnp_models::ModelConfig;
-use v2xpnp_pipeline::scene::{agent_type, map_polylines, Mode, ModelSweep};
+use v2xpnp_pipeline::scene::{agent_type, map_polylines, participants, ModelSweep};
 use v2xpnp_pipeline::scoring::ground_truth_boxes;
+use v2xpnp_vocab::CollaborationMode;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -23,7 +24,7 @@ fn main() -> anyhow::Result<()> {
     let k: usize = args.get(3).map_or(Ok(5), |s| s.parse())?;
     let cfg = SampleConfig::default();
     let t = bag.step_stamps(&cfg)[k];
-    let (ego, parts) = Mode::Vc.participants(&bag).context("no VC ego")?;
+    let (ego, parts) = participants(CollaborationMode::Vc, &bag).context("no VC ego")?;
     let s = ModelSweep::from_sweep(&bag.sweep(ego, t)?.context("no ego sweep")?);
     println!(
         "ego pose {:?}, {} points, z range {:?}",

@@ -12,7 +12,10 @@ use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::runtime::{AgentFeature, Detection, FrameFeature, Runtime};
 use v2xpnp_models::ModelConfig;
-use v2xpnp_pipeline::scene::{agent_type, map_polylines, Mode, ModelSweep, VEHICLE_CLASSES};
+use v2xpnp_pipeline::scene::{
+    agent_type, map_polylines, participants, ModelSweep, VEHICLE_CLASSES,
+};
+use v2xpnp_vocab::CollaborationMode;
 
 fn hit(dets: &[Detection], c: [f64; 3]) -> bool {
     dets.iter()
@@ -40,7 +43,7 @@ fn main() -> anyhow::Result<()> {
     for path in &args[1..] {
         let bag = ScenarioBag::open(&PathBuf::from(path))?;
         let map = bag.map.as_ref().map(map_polylines);
-        let (ego, all) = Mode::Vc.participants(&bag).context("no VC ego")?;
+        let (ego, all) = participants(CollaborationMode::Vc, &bag).context("no VC ego")?;
         let mut frames: HashMap<(usize, u64), Option<FrameFeature>> = HashMap::new();
         for t in bag.step_stamps(&sample_cfg) {
             let mut feats = Vec::new();

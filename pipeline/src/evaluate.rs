@@ -10,7 +10,7 @@
 //! | `v2xpnp` | every participant's feature, heterogeneous multi-agent attention |
 //! | `v2xpnp_multistep` | multi-step communication: every participant's last `T` frames, each its backbone map through the 1x1 compression; the ego warps them into its grid, fuses each agent's over time there (the agents' temporal weights), then over agents |
 //!
-//! Participants: the ego of the mode ([`Mode::participants`]) and the peers the mode
+//! Participants: the ego of the mode ([`crate::scene::participants`]) and the peers the mode
 //! allows within the communication range at the step (the fusion node's rule).
 //! Steps: every 0.5 s with a full history of `T` frames.
 
@@ -21,17 +21,20 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tch::Device;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
-use v2xpnp_eval::report::{CollabMode, MethodInfo, Report};
+use v2xpnp_eval::report::{MethodInfo, Report};
 use v2xpnp_eval::{EvalConfig, Evaluator};
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::nms::nms;
 use v2xpnp_models::runtime::{
-    AgentFeature, AgentFrames, Detection, FrameFeature, Pose2, Runtime, SentFrame,
+    AgentFeature, AgentFrames, Detection, FrameFeature, Runtime, SentFrame,
 };
 use v2xpnp_models::ModelConfig;
+use v2xpnp_vocab::Pose2;
 
-use crate::scene::{agent_type, map_polylines, Mode, ModelSweep};
+use v2xpnp_vocab::CollaborationMode;
+
+use crate::scene::{agent_type, map_polylines, participants, ModelSweep};
 use crate::scoring::{score_steps_visible, ScoredStep, Visibility};
 
 /// The methods of the comparison.
@@ -106,7 +109,7 @@ pub struct EvalOptions {
     /// Bags.
     pub bags: Vec<PathBuf>,
     /// Collaboration modes.
-    pub modes: Vec<Mode>,
+    pub modes: Vec<CollaborationMode>,
     /// Methods.
     pub methods: Vec<Method>,
     /// Metric settings (EPA's score threshold among them).
@@ -115,15 +118,6 @@ pub struct EvalOptions {
     pub visibility: Visibility,
     /// Hide the progress bar.
     pub quiet: bool,
-}
-
-fn collab(mode: Mode) -> CollabMode {
-    match mode {
-        Mode::Vc => CollabMode::Vc,
-        Mode::Ic => CollabMode::Ic,
-        Mode::V2v => CollabMode::V2v,
-        Mode::I2i => CollabMode::I2i,
-    }
 }
 
 /// What an agent sent: its type, its model frame and the compressed feature.
@@ -391,15 +385,14 @@ fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection>
 fn run_method(
     method: Method,
     c: &mut FrameCache<'_>,
-    mode: Mode,
+    mode: CollaborationMode,
     map: Option<&[MapPolyline]>,
     pb: &ProgressBar,
     link: &mut LinkBytes,
 ) -> Result<Vec<ScoredStep>> {
     let bag = c.bag;
     let rt = c.rt;
-    let (ego, all) = mode
-        .participants(bag)
+    let (ego, all) = participants(mode, bag)
         .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
     let sample_cfg = SampleConfig {
         history_frames: rt.cfg().temporal.history_frames,
@@ -552,14 +545,14 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let mut evals: HashMap<(Mode, Method), Evaluator> = HashMap::new();
-    let mut links: HashMap<(Mode, Method), LinkBytes> = HashMap::new();
+    let mut evals: HashMap<(CollaborationMode, Method), Evaluator> = HashMap::new();
+    let mut links: HashMap<(CollaborationMode, Method), LinkBytes> = HashMap::new();
     for bag in &bags {
         let map = bag.map.as_ref().map(map_polylines);
         let mut main_cache = FrameCache::new(&main, bag);
         let mut fcooper_cache = fcooper.as_ref().map(|rt| FrameCache::new(rt, bag));
         for &mode in &opts.modes {
-            if mode.participants(bag).is_none() {
+            if participants(mode, bag).is_none() {
                 continue;
             }
             for &method in &opts.methods {
@@ -588,7 +581,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     for &mode in &opts.modes {
         for &method in &opts.methods {
             if let Some(e) = evals.get(&(mode, method)) {
-                report.insert(collab(mode), method.info(), e.metrics());
+                report.insert(mode, method.info(), e.metrics());
                 calibration.push((mode, method.key().to_string(), e.calibration()));
             }
         }
@@ -617,9 +610,9 @@ pub struct Evaluation {
     /// Metrics per mode and method.
     pub report: Report,
     /// Bytes per peer message per mode and method.
-    pub bytes: Vec<(Mode, String, LinkBytes)>,
+    pub bytes: Vec<(CollaborationMode, String, LinkBytes)>,
     /// Score reliability and duplicates per mode and method.
-    pub calibration: Vec<(Mode, String, v2xpnp_eval::Calibration)>,
+    pub calibration: Vec<(CollaborationMode, String, v2xpnp_eval::Calibration)>,
 }
 
 impl Evaluation {

@@ -4,8 +4,8 @@
 use v2xpnp_data::{AgentMeta, GtObject, ScenarioBag, Sweep};
 use v2xpnp_models::config::GridConfig;
 use v2xpnp_models::map::MapPolyline;
-use v2xpnp_models::runtime::{points_to_model, Pose2, AGENT_CAV, AGENT_RSU};
 use v2xpnp_msgs::v2xpnp_msgs::VectorMap;
+use v2xpnp_vocab::{points_to_model, wrap_angle, AgentType, CollaborationMode, Pose2};
 
 /// Simulator classes merged into the one `vehicle` class the shipped models detect:
 /// car, truck, van, concrete truck, bus.
@@ -19,9 +19,9 @@ pub fn is_vehicle(class: u8) -> bool {
 /// An agent's type code.
 pub fn agent_type(a: &AgentMeta) -> u8 {
     if a.is_rsu {
-        AGENT_RSU
+        AgentType::Rsu.code()
     } else {
-        AGENT_CAV
+        AgentType::Cav.code()
     }
 }
 
@@ -134,7 +134,7 @@ pub fn grid_truth(
         {
             continue;
         }
-        let yaw = v2xpnp_models::runtime::wrap_angle(o.yaw_rad - frame.yaw);
+        let yaw = wrap_angle(o.yaw_rad - frame.yaw);
         out.boxes.push([
             x as f32,
             (sy * y) as f32,
@@ -162,65 +162,28 @@ pub fn grid_truth(
     out
 }
 
-/// The four collaboration modes of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Mode {
-    /// Vehicle-centric: a CAV ego with CAVs and RSUs.
-    Vc,
-    /// Infrastructure-centric: an RSU ego with RSUs and CAVs.
-    Ic,
-    /// CAVs only.
-    V2v,
-    /// RSUs only.
-    I2i,
-}
-
-impl Mode {
-    /// Parses `vc`, `ic`, `v2v`, `i2i`.
-    pub fn parse(s: &str) -> Option<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "vc" => Some(Self::Vc),
-            "ic" => Some(Self::Ic),
-            "v2v" => Some(Self::V2v),
-            "i2i" => Some(Self::I2i),
-            _ => None,
-        }
-    }
-
-    /// The lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Vc => "vc",
-            Self::Ic => "ic",
-            Self::V2v => "v2v",
-            Self::I2i => "i2i",
-        }
-    }
-
-    /// The table label (`VC`).
-    pub fn label(self) -> String {
-        self.name().to_ascii_uppercase()
-    }
-
-    /// The ego of this mode in a bag (the bag's ego for CAV-centred modes, the first
-    /// RSU for the others) and the agents that may collaborate, ego first.
-    pub fn participants(self, bag: &ScenarioBag) -> Option<(usize, Vec<usize>)> {
-        let cav_ego = if bag.agents[bag.ego].is_rsu {
-            bag.agents.iter().position(|a| !a.is_rsu)
+/// The ego of `mode` in a bag (the bag's ego for CAV-centred modes, the first RSU
+/// for the others) and the agents that may collaborate, ego first: those the mode
+/// accepts ([`CollaborationMode::accepts`], the one peer rule the fusion node also
+/// applies). `None` when the bag has no agent of the ego's type.
+pub fn participants(mode: CollaborationMode, bag: &ScenarioBag) -> Option<(usize, Vec<usize>)> {
+    let type_of = |a: &AgentMeta| {
+        if a.is_rsu {
+            AgentType::Rsu
         } else {
-            Some(bag.ego)
-        };
-        let rsu_ego = bag.agents.iter().position(|a| a.is_rsu);
-        let (ego, keep): (usize, fn(&AgentMeta) -> bool) = match self {
-            Self::Vc => (cav_ego?, |_| true),
-            Self::Ic => (rsu_ego?, |_| true),
-            Self::V2v => (cav_ego?, |a| !a.is_rsu),
-            Self::I2i => (rsu_ego?, |a| a.is_rsu),
-        };
-        let mut list = vec![ego];
-        list.extend((0..bag.agents.len()).filter(|&i| i != ego && keep(&bag.agents[i])));
-        Some((ego, list))
-    }
+            AgentType::Cav
+        }
+    };
+    let ego = match mode.ego_type() {
+        AgentType::Cav if !bag.agents[bag.ego].is_rsu => bag.ego,
+        AgentType::Cav => bag.agents.iter().position(|a| !a.is_rsu)?,
+        AgentType::Rsu => bag.agents.iter().position(|a| a.is_rsu)?,
+    };
+    let mut list = vec![ego];
+    list.extend(
+        (0..bag.agents.len()).filter(|&i| i != ego && mode.accepts(type_of(&bag.agents[i]))),
+    );
+    Some((ego, list))
 }
 
 /// A small deterministic generator (SplitMix64) for augmentation and shuffling.
@@ -315,10 +278,15 @@ mod tests {
 
     #[test]
     fn modes_parse_and_name() {
-        for m in [Mode::Vc, Mode::Ic, Mode::V2v, Mode::I2i] {
-            assert_eq!(Mode::parse(m.name()), Some(m));
+        for m in [
+            CollaborationMode::Vc,
+            CollaborationMode::Ic,
+            CollaborationMode::V2v,
+            CollaborationMode::I2i,
+        ] {
+            assert_eq!(CollaborationMode::parse(m.name()), Some(m));
         }
-        assert_eq!(Mode::parse("x"), None);
+        assert_eq!(CollaborationMode::parse("x"), None);
     }
 
     #[test]

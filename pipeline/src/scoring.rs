@@ -10,9 +10,12 @@ use anyhow::{bail, Context, Result};
 use v2xpnp_data::{GtObject, SampleConfig, ScenarioBag};
 use v2xpnp_eval::range::{isometry_from_xy_yaw, EvalRange};
 use v2xpnp_eval::{Box2, Detection as EvalDetection, EvalConfig, Evaluator, GroundTruthBox};
-use v2xpnp_models::runtime::{Detection, Pose2};
+use v2xpnp_models::runtime::Detection;
+use v2xpnp_vocab::Pose2;
 
-use crate::scene::{is_vehicle, Mode};
+use v2xpnp_vocab::CollaborationMode;
+
+use crate::scene::{is_vehicle, participants};
 
 /// The class every detection and ground-truth box is scored as.
 const VEHICLE: u8 = 1;
@@ -80,7 +83,11 @@ pub fn eval_detections(dets: &[Detection]) -> Vec<EvalDetection> {
 
 /// Adds every step to a fresh evaluator with the default settings (EPA counts
 /// detections scoring above 0.6, as VAD's code).
-pub fn score_steps(bag: &ScenarioBag, steps: &[ScoredStep], mode: Mode) -> Result<Evaluator> {
+pub fn score_steps(
+    bag: &ScenarioBag,
+    steps: &[ScoredStep],
+    mode: CollaborationMode,
+) -> Result<Evaluator> {
     score_steps_with(bag, steps, mode, &EvalConfig::default())
 }
 
@@ -98,7 +105,7 @@ pub enum Visibility {
 pub fn score_steps_with(
     bag: &ScenarioBag,
     steps: &[ScoredStep],
-    mode: Mode,
+    mode: CollaborationMode,
     config: &EvalConfig,
 ) -> Result<Evaluator> {
     score_steps_visible(bag, steps, mode, config, Visibility::Mode)
@@ -109,12 +116,11 @@ pub fn score_steps_with(
 pub fn score_steps_visible(
     bag: &ScenarioBag,
     steps: &[ScoredStep],
-    mode: Mode,
+    mode: CollaborationMode,
     config: &EvalConfig,
     visibility: Visibility,
 ) -> Result<Evaluator> {
-    let (ego, participants) = mode
-        .participants(bag)
+    let (ego, participants) = participants(mode, bag)
         .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
     let names: Vec<&str> = match visibility {
         Visibility::Mode => participants

@@ -18,7 +18,8 @@ use anyhow::{bail, Context, Result};
 use v2xpnp_data::{AgentMeta, GtObject, Sweep};
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_msgs::v2xpnp_msgs::GroundTruthObject;
-use v2xpnp_sim::{AgentKind, ObjectClass, Preset, Scenario, ScenarioConfig, FRAME_RATE_HZ};
+use v2xpnp_sim::{ObjectClass, Preset, Scenario, ScenarioConfig, FRAME_RATE_HZ};
+use v2xpnp_vocab::AgentType;
 
 use crate::protocol::TRAIN_STREAM_SEEDS;
 use crate::scene::{ModelSweep, Rng};
@@ -229,7 +230,7 @@ impl SimStream {
             .map(|a| AgentMeta {
                 name: a.name.clone(),
                 index: a.id,
-                is_rsu: a.kind == AgentKind::Rsu,
+                is_rsu: a.kind == AgentType::Rsu,
             })
             .collect();
         Ok(StepScenario {

@@ -42,10 +42,11 @@ use v2xpnp_models::compress::LinkPath;
 use v2xpnp_models::loss::Loss;
 use v2xpnp_models::map::{MapBatch, MapInput, MapPolyline};
 use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, MultiStepInput, V2xpnp};
-use v2xpnp_models::runtime::{HistoryLayout, Pose2};
+use v2xpnp_models::runtime::HistoryLayout;
 use v2xpnp_models::targets::{assign, Targets};
 use v2xpnp_models::voxel::{PillarTensors, Voxelizer};
 use v2xpnp_models::ModelConfig;
+use v2xpnp_vocab::Pose2;
 
 use crate::scene::{
     agent_type, grid_truth, map_polylines, polylines_in, GridTruth, ModelSweep, Rng,

@@ -11,6 +11,8 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use v2xpnp_vocab::AgentType;
+
 use crate::terrain::TerrainConfig;
 use crate::SimError;
 
@@ -186,16 +188,6 @@ impl Default for SignalConfig {
     }
 }
 
-/// Kind of agent.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AgentKind {
-    /// Connected automated vehicle (V2X-Real id >= 0).
-    Cav,
-    /// Road-side unit (V2X-Real id < 0).
-    Rsu,
-}
-
 /// An agent: a CAV driving a route or an RSU on a pole.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -210,10 +202,10 @@ pub struct AgentConfig {
 
 impl AgentConfig {
     /// CAV or RSU, from the placement.
-    pub fn kind(&self) -> AgentKind {
+    pub fn kind(&self) -> AgentType {
         match self.placement {
-            AgentPlacement::Cav { .. } => AgentKind::Cav,
-            AgentPlacement::Rsu { .. } => AgentKind::Rsu,
+            AgentPlacement::Cav { .. } => AgentType::Cav,
+            AgentPlacement::Rsu { .. } => AgentType::Rsu,
         }
     }
 }

@@ -49,14 +49,8 @@ pub(crate) fn from_angle(a: f64) -> V2 {
 pub(crate) fn angle_of(a: V2) -> f64 {
     a[1].atan2(a[0])
 }
-/// Wraps an angle to (-pi, pi].
-pub(crate) fn wrap_angle(a: f64) -> f64 {
-    let mut x = a.rem_euclid(std::f64::consts::TAU);
-    if x > std::f64::consts::PI {
-        x -= std::f64::consts::TAU;
-    }
-    x
-}
+/// Wraps an angle to (-pi, pi] (the one definition, in the shared vocabulary).
+pub(crate) use v2xpnp_vocab::wrap_angle;
 
 /// A polyline parametrized by arc length.
 #[derive(Clone, Debug)]

@@ -64,9 +64,9 @@ mod traffic;
 mod world;
 
 pub use config::{
-    AgentConfig, AgentKind, AgentPlacement, BuildingConfig, Layout, LidarConfig,
-    LocalizationConfig, Preset, ScenarioConfig, SignalConfig, TrafficConfig, Turn, WorldConfig,
-    DEFAULT_START_STAMP_NS, FRAME_PERIOD_NS, FRAME_RATE_HZ,
+    AgentConfig, AgentPlacement, BuildingConfig, Layout, LidarConfig, LocalizationConfig, Preset,
+    ScenarioConfig, SignalConfig, TrafficConfig, Turn, WorldConfig, DEFAULT_START_STAMP_NS,
+    FRAME_PERIOD_NS, FRAME_RATE_HZ,
 };
 pub use lidar::LidarCloud;
 pub use map::{LaneType, MapPolyline, VectorMap, MAP_POINT_SPACING_M};

@@ -2,9 +2,9 @@
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use crate::config::{
-    AgentKind, AgentPlacement, LidarConfig, ScenarioConfig, FRAME_PERIOD_NS, FRAME_RATE_HZ,
-};
+use v2xpnp_vocab::AgentType;
+
+use crate::config::{AgentPlacement, LidarConfig, ScenarioConfig, FRAME_PERIOD_NS, FRAME_RATE_HZ};
 use crate::lidar::{cast_all, Beams, LidarCloud, SensorScene, Target, NO_OBJECT};
 use crate::map::VectorMap;
 use crate::objects::ObjectState;
@@ -22,7 +22,7 @@ pub struct AgentSpec {
     /// V2X-Real id: >= 0 CAV, < 0 RSU.
     pub id: i32,
     /// CAV or RSU.
-    pub kind: AgentKind,
+    pub kind: AgentType,
     /// For a CAV, the ground-truth object id of its own body.
     pub object_id: Option<u32>,
     /// `base_from_lidar`: the LiDAR mount. The base frame sits on the ground under the
@@ -236,7 +236,7 @@ impl Scenario {
                     ];
                 }
             }
-            let noisy = cfg_a.kind() == AgentKind::Cav || loc.noisy_rsus;
+            let noisy = cfg_a.kind() == AgentType::Cav || loc.noisy_rsus;
             let sig = [
                 loc.position_sigma_m,
                 loc.position_sigma_m,
@@ -427,8 +427,8 @@ impl Scenario {
                 .and_then(|id| objects.binary_search_by_key(&id, |o| o.id).ok())
                 .map(|i| i as u32);
             let beams = match spec.kind {
-                AgentKind::Cav => &self.cav_beams,
-                AgentKind::Rsu => &self.rsu_beams,
+                AgentType::Cav => &self.cav_beams,
+                AgentType::Rsu => &self.rsu_beams,
             };
             let noise_key = key(&[self.cfg.seed, tag::LIDAR, ai as u64, index as u64]);
             scenes.push(SensorScene::new(

@@ -7,6 +7,7 @@ use std::collections::BTreeSet;
 
 use crate::geom::Obb2;
 use crate::*;
+use v2xpnp_vocab::AgentType;
 
 fn small(preset: Preset, seed: u64, secs: f64, beams: u16) -> ScenarioConfig {
     let mut cfg = ScenarioConfig::preset(preset);
@@ -57,10 +58,10 @@ fn presets_construct_and_run_a_few_frames() {
                 );
             }
         }
-        let kinds: Vec<AgentKind> = sc.agents().iter().map(|a| a.kind).collect();
+        let kinds: Vec<AgentType> = sc.agents().iter().map(|a| a.kind).collect();
         for (a, kind) in sc.agents().iter().zip(kinds) {
-            assert_eq!(a.id >= 0, kind == AgentKind::Cav, "V2X-Real id convention");
-            assert_eq!(a.object_id.is_some(), kind == AgentKind::Cav);
+            assert_eq!(a.id >= 0, kind == AgentType::Cav, "V2X-Real id convention");
+            assert_eq!(a.object_id.is_some(), kind == AgentType::Cav);
         }
     }
     assert!(Scenario::new(small(Preset::Vc, 0, 0.1, 8))
@@ -370,12 +371,12 @@ fn localization_noise_has_the_configured_size() {
                 .euler_angles()
                 .2;
             match a.kind {
-                AgentKind::Cav => {
+                AgentType::Cav => {
                     sq += d.x * d.x + d.y * d.y;
                     yaw_sq += dyaw * dyaw;
                     n += 1.0;
                 }
-                AgentKind::Rsu => assert_eq!(p.est_pose, p.true_pose, "surveyed RSUs"),
+                AgentType::Rsu => assert_eq!(p.est_pose, p.true_pose, "surveyed RSUs"),
             }
         }
     }

@@ -32,9 +32,9 @@ use v2xpnp_tests::{bin, repo};
 
 use v2xpnp_data::ScenarioBag;
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
-use v2xpnp_pipeline::scene::Mode;
 use v2xpnp_pipeline::scoring::score_steps;
 use v2xpnp_rosbag::BagReader;
+use v2xpnp_vocab::CollaborationMode;
 
 struct Run {
     output: String,
@@ -154,11 +154,11 @@ fn check_and_score(run: &Run, name: &str) {
         let map_from_base = bag.map_from_base(bag.ego, stamp_u).unwrap();
         steps.push(v2xpnp_pipeline::scoring::ScoredStep {
             stamp_ns: stamp_u,
-            ego: v2xpnp_models::runtime::Pose2::model_frame(&map_from_base),
+            ego: v2xpnp_vocab::Pose2::model_frame(&map_from_base),
             detections: v2xpnp_nodes::convert::detections_of(&msg),
         });
     }
-    let eval = score_steps(&bag, &steps, Mode::Vc).unwrap();
+    let eval = score_steps(&bag, &steps, CollaborationMode::Vc).unwrap();
     let counts = eval.counts();
     assert_eq!(counts.frames, steps.len());
     assert!(counts.ground_truth > 0);

@@ -1,6 +1,7 @@
 //! Agent types and collaboration modes.
 
 use std::fmt;
+use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
@@ -150,6 +151,19 @@ impl CollaborationMode {
             Self::V2v => "vehicle-to-vehicle",
             Self::I2i => "infrastructure-to-infrastructure",
         }
+    }
+}
+
+/// A collaboration mode name other than vc, ic, v2v, i2i.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown collaboration mode {0:?} (expected vc, ic, v2v or i2i)")]
+pub struct UnknownMode(pub String);
+
+impl FromStr for CollaborationMode {
+    type Err = UnknownMode;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s).ok_or_else(|| UnknownMode(s.to_owned()))
     }
 }
 

@@ -17,13 +17,14 @@ use v2xpnp_msgs::geometry_msgs::{Point, Pose, Quaternion, Transform, Vector3};
 /// Height of every agent's model frame above its `base_link` (m).
 pub const MODEL_FRAME_HEIGHT_M: f64 = 1.9;
 
-/// Wraps an angle to `(-pi, pi]`.
+/// Wraps an angle to `(-pi, pi]` (the simulator's formula: its bags are bit-exact
+/// across releases, so this exact rounding is part of the contract).
 pub fn wrap_angle(a: f64) -> f64 {
-    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if w <= -std::f64::consts::PI {
-        w + std::f64::consts::TAU
+    let x = a.rem_euclid(std::f64::consts::TAU);
+    if x > std::f64::consts::PI {
+        x - std::f64::consts::TAU
     } else {
-        w
+        x
     }
 }
 

@@ -17,7 +17,7 @@
 mod agent;
 pub mod geometry;
 
-pub use agent::{AgentType, CollaborationMode};
+pub use agent::{AgentType, CollaborationMode, UnknownMode};
 pub use geometry::{points_to_model, wrap_angle, Pose2, MODEL_FRAME_HEIGHT_M};
 
 /// The FNV-1a 64 offset basis (the usual seed of [`fnv1a`]).

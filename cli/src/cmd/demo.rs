@@ -25,13 +25,14 @@ use std::process::{Command, Stdio};
 use anyhow::{bail, Context as _};
 use clap::Args;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
-use v2xpnp_eval::{CollabMode, MethodInfo, Report};
-use v2xpnp_models::runtime::{Detection, Pose2};
+use v2xpnp_eval::{MethodInfo, Report};
+use v2xpnp_models::runtime::Detection;
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_nodes::convert::detections_of;
-use v2xpnp_pipeline::scene::Mode;
 use v2xpnp_pipeline::scoring::{score_steps, ScoredStep};
 use v2xpnp_rosbag::BagReader;
+use v2xpnp_vocab::CollaborationMode;
+use v2xpnp_vocab::Pose2;
 
 use crate::cmd::eval::share_path;
 use crate::render::{BevCanvas, LegendEntry, LegendSymbol, Rgba};
@@ -278,11 +279,11 @@ pub fn run(args: DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if steps.is_empty() {
         bail!("{}: the fusion node published no step", recorded.display());
     }
-    let eval = score_steps(&bag, &steps, Mode::Vc)?;
+    let eval = score_steps(&bag, &steps, CollaborationMode::Vc)?;
     let counts = eval.counts();
     let mut report = Report::new();
     report.insert(
-        CollabMode::Vc,
+        CollaborationMode::Vc,
         MethodInfo::new("v2xpnp_nodes", "V2XPnP (nodes)", true, true),
         eval.metrics(),
     );

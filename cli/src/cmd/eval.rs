@@ -11,8 +11,8 @@ use clap::Args;
 use v2xpnp_models::device::parse_device;
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::evaluate::{evaluate, EvalOptions, Method};
-use v2xpnp_pipeline::scene::Mode;
 use v2xpnp_pipeline::scoring::Visibility;
+use v2xpnp_vocab::CollaborationMode;
 
 /// A file of the source tree or install (`$V2XPNP_SHARE_DIR`, an install's
 /// `share/v2xpnp`, the source tree above the executable, the tree this was built
@@ -104,7 +104,10 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
     let modes = args
         .mode
         .iter()
-        .map(|m| Mode::parse(m).with_context(|| format!("--mode {m}: expected vc, ic, v2v or i2i")))
+        .map(|m| {
+            CollaborationMode::parse(m)
+                .with_context(|| format!("--mode {m}: expected vc, ic, v2v or i2i"))
+        })
         .collect::<Result<Vec<_>>>()?;
     let methods = args
         .methods

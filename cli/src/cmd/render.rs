@@ -13,8 +13,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context as _, Result};
 use clap::Args;
-use nalgebra::{Isometry3, Point3, Quaternion as NaQuaternion, Translation3, UnitQuaternion};
-use v2xpnp_msgs::geometry_msgs::{Pose, Transform};
+use nalgebra::{Isometry3, Point3};
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, ReadOptions as PointReadOptions};
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
@@ -22,8 +21,10 @@ use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_msgs::{cdr, RosMessage};
 use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
+use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
+use v2xpnp_vocab::AgentType;
 
-use crate::render::{palette, render_snapshot, AgentKind, AgentView, Snapshot, View};
+use crate::render::{palette, render_snapshot, AgentView, Snapshot, View};
 use crate::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
@@ -109,22 +110,6 @@ pub struct SnapshotOptions {
     pub points: bool,
     /// Override the bag's ego.
     pub ego: Option<String>,
-}
-
-fn iso_of_pose(p: &Pose) -> Isometry3<f64> {
-    let q = &p.orientation;
-    Isometry3::from_parts(
-        Translation3::new(p.position.x, p.position.y, p.position.z),
-        UnitQuaternion::from_quaternion(NaQuaternion::new(q.w, q.x, q.y, q.z)),
-    )
-}
-
-fn iso_of_transform(t: &Transform) -> Isometry3<f64> {
-    let q = &t.rotation;
-    Isometry3::from_parts(
-        Translation3::new(t.translation.x, t.translation.y, t.translation.z),
-        UnitQuaternion::from_quaternion(NaQuaternion::new(q.w, q.x, q.y, q.z)),
-    )
 }
 
 /// `map_from_base` at `stamp_ns`, interpolated between the odometry messages around
@@ -256,7 +241,7 @@ pub fn load_snapshot(
             .iter()
             .find(|(d, _)| d == n)
             .and_then(|(_, k)| k.as_deref());
-        AgentKind::guess(n, kind)
+        AgentType::guess(n, kind)
     };
 
     if let Some(wanted) = &options.agents {
@@ -304,10 +289,17 @@ pub fn load_snapshot(
         let raw = raw?;
         if raw.topic.ends_with(ODOM_SUFFIX) {
             let odom: Odometry = decode(&raw, path)?;
-            odometry
-                .entry(raw.topic.to_string())
-                .or_default()
-                .push((odom.header.stamp.as_nanos(), iso_of_pose(&odom.pose.pose)));
+            odometry.entry(raw.topic.to_string()).or_default().push((
+                odom.header.stamp.as_nanos(),
+                iso_of_pose(&odom.pose.pose).with_context(|| {
+                    format!(
+                        "{}: {} at {} ns: a non-finite pose or a zero quaternion",
+                        path.display(),
+                        raw.topic,
+                        odom.header.stamp.as_nanos()
+                    )
+                })?,
+            ));
             continue;
         }
         let closer = nearest
@@ -326,10 +318,15 @@ pub fn load_snapshot(
     if has(TF_STATIC_TOPIC) {
         for m in bag.messages::<TFMessage>(TF_STATIC_TOPIC)? {
             for t in m?.msg.transforms {
-                statics.insert(
-                    (t.header.frame_id, t.child_frame_id),
-                    iso_of_transform(&t.transform),
-                );
+                let iso = iso_of_transform(&t.transform).with_context(|| {
+                    format!(
+                        "{}: /tf_static {} -> {}: a non-finite transform or a zero quaternion",
+                        path.display(),
+                        t.header.frame_id,
+                        t.child_frame_id
+                    )
+                })?;
+                statics.insert((t.header.frame_id, t.child_frame_id), iso);
             }
         }
     }

@@ -52,10 +52,11 @@ use super::label::{read_label, FrameLabel};
 use super::merge::{merge, Annotation, MergeOptions, Merged};
 use super::pcd::{decode_bin, decode_pcd, Cloud};
 use super::{agent_names, io, is_cav_id, parse_obj_type, pose_to_isometry, OpencoodError};
+use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
+
 use crate::simbag::{
-    add_topics_for, base_frame, class_code, lidar_frame, lidar_topic, odometry_topic, pose_of,
-    stamp, transform_of, vector3, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, MAP_FRAME, TF_STATIC_TOPIC,
-    TF_TOPIC,
+    add_topics_for, base_frame, class_code, lidar_frame, lidar_topic, odometry_topic, stamp,
+    vector3, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, MAP_FRAME, TF_STATIC_TOPIC, TF_TOPIC,
 };
 
 /// Which cloud file of a frame to read.
@@ -656,7 +657,7 @@ pub fn write_bag(
             .map(|a| TransformStamped {
                 header: Header::new(stamp(t0), base_frame(&a.name)),
                 child_frame_id: lidar_frame(&a.name),
-                transform: transform_of(&Isometry3::identity()),
+                transform: transform_of_iso(&Isometry3::identity()),
             })
             .collect(),
     };
@@ -791,7 +792,7 @@ fn write_frame(
             GroundTruthObject {
                 id: o.id,
                 object_class: class_code(o.class),
-                pose: pose_of(&Isometry3::from_parts(
+                pose: pose_of_iso(&Isometry3::from_parts(
                     o.center_m.coords.into(),
                     rotation_of_rpy(&o.rpy_rad),
                 )),
@@ -821,7 +822,7 @@ fn write_frame(
             tf.transforms.push(TransformStamped {
                 header: Header::new(stamp(t), MAP_FRAME),
                 child_frame_id: base_frame(&a.name),
-                transform: transform_of(&f.map_from_lidar),
+                transform: transform_of_iso(&f.map_from_lidar),
             });
         }
     }
@@ -835,7 +836,7 @@ fn write_frame(
             header: Header::new(stamp(t), MAP_FRAME),
             child_frame_id: base_frame(&a.name),
             pose: PoseWithCovariance {
-                pose: pose_of(&f.map_from_lidar),
+                pose: pose_of_iso(&f.map_from_lidar),
                 covariance: [0.0; 36],
             },
             twist: TwistWithCovariance {
