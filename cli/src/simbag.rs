@@ -29,7 +29,7 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
-use v2xpnp_ros::Qos;
+use v2xpnp_ros::{topics, Qos};
 use v2xpnp_rosbag::BagWriter;
 use v2xpnp_sim::{
     frame_visibility, AgentFrame, AgentSpec, Frame, ObjectState, OcclusionStats, Scenario,
@@ -40,27 +40,19 @@ use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
 /// Name of the bag metadata record the simulator writes.
 pub const METADATA_NAME: &str = "v2xpnp_sim";
 /// Topic of the vector map.
-pub const MAP_TOPIC: &str = "/map/vector";
+pub const MAP_TOPIC: &str = topics::MAP;
 /// Topic of the ground truth.
-pub const GROUND_TRUTH_TOPIC: &str = "/ground_truth/objects";
+pub const GROUND_TRUTH_TOPIC: &str = topics::GROUND_TRUTH;
 /// Topic of the simulation clock.
-pub const CLOCK_TOPIC: &str = "/clock";
+pub const CLOCK_TOPIC: &str = topics::CLOCK;
 /// Topic of the dynamic transforms.
-pub const TF_TOPIC: &str = "/tf";
+pub const TF_TOPIC: &str = topics::TF;
 /// Topic of the static transforms.
-pub const TF_STATIC_TOPIC: &str = "/tf_static";
+pub const TF_STATIC_TOPIC: &str = topics::TF_STATIC;
 /// The world frame.
 pub const MAP_FRAME: &str = "map";
 
-/// `/<agent>/lidar/points`.
-pub fn lidar_topic(agent: &str) -> String {
-    format!("/{agent}/lidar/points")
-}
-
-/// `/<agent>/localization/odometry`.
-pub fn odometry_topic(agent: &str) -> String {
-    format!("/{agent}/localization/odometry")
-}
+pub use v2xpnp_data::{lidar_topic, odometry_topic};
 
 /// `<agent>/lidar`.
 pub fn lidar_frame(agent: &str) -> String {

@@ -27,6 +27,7 @@ use v2xpnp_msgs::pointcloud::{read_points, ReadOptions as CloudReadOptions};
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
+use v2xpnp_ros::topics;
 use v2xpnp_rosbag::{BagReader, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 
@@ -171,12 +172,12 @@ pub struct ScenarioBag {
 
 /// `/<agent>/lidar/points`.
 pub fn lidar_topic(agent: &str) -> String {
-    format!("/{agent}/lidar/points")
+    topics::agent_topic(agent, topics::LIDAR_POINTS)
 }
 
 /// `/<agent>/localization/odometry`.
 pub fn odometry_topic(agent: &str) -> String {
-    format!("/{agent}/localization/odometry")
+    topics::agent_topic(agent, topics::ODOMETRY)
 }
 
 /// Parses `name:index:kind,...` (the simulator's and the converter's `agents` entry).
@@ -217,11 +218,7 @@ impl ScenarioBag {
         if agents.is_empty() {
             // Fall back to the cloud topics: /<agent>/lidar/points.
             for t in reader.topics() {
-                if let Some(name) = t
-                    .name
-                    .strip_prefix('/')
-                    .and_then(|n| n.strip_suffix("/lidar/points"))
-                {
+                if let Some(name) = topics::agent_of(&t.name, topics::LIDAR_POINTS) {
                     let is_rsu = name.starts_with("rsu");
                     let index = if is_rsu {
                         -1 - agents.len() as i32
@@ -246,7 +243,7 @@ impl ScenarioBag {
             .and_then(|e| agents.iter().position(|a| &a.name == e))
             .unwrap_or(0);
 
-        let map = if reader.topic("/map/vector").is_some() {
+        let map = if reader.topic(topics::MAP).is_some() {
             reader
                 .messages::<VectorMap>("/map/vector")?
                 .next()
@@ -256,8 +253,8 @@ impl ScenarioBag {
             None
         };
         let mut base_from_lidar = vec![Isometry3::identity(); agents.len()];
-        if reader.topic("/tf_static").is_some() {
-            for tf in reader.messages::<TFMessage>("/tf_static")? {
+        if reader.topic(topics::TF_STATIC).is_some() {
+            for tf in reader.messages::<TFMessage>(topics::TF_STATIC)? {
                 for t in tf?.msg.transforms {
                     if let Some(i) = agents.iter().position(|a| {
                         t.header.frame_id == format!("{}/base_link", a.name)
@@ -293,8 +290,8 @@ impl ScenarioBag {
             odometry.push(poses);
         }
         let mut ground_truth = BTreeMap::new();
-        if reader.topic("/ground_truth/objects").is_some() {
-            for g in reader.messages::<GroundTruth>("/ground_truth/objects")? {
+        if reader.topic(topics::GROUND_TRUTH).is_some() {
+            for g in reader.messages::<GroundTruth>(topics::GROUND_TRUTH)? {
                 let g = g?;
                 ground_truth.insert(g.msg.header.stamp.as_nanos().max(0) as u64, g.msg);
             }

@@ -42,7 +42,7 @@ use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
-use v2xpnp_ros::Qos;
+use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform, pose_of_iso};
 use v2xpnp_vocab::{points_to_model, AgentType, Pose2};
 
@@ -204,7 +204,8 @@ impl<'r> AgentNode<'r> {
         };
         let clouds = transport.subscriber::<PointCloud2>(&p.points_topic, &cloud_qos)?;
         let odometry = transport.subscriber::<Odometry>(&p.odometry_topic, &Qos::reliable(50))?;
-        let tf_static = transport.subscriber::<TFMessage>("/tf_static", &Qos::transient_local())?;
+        let tf_static =
+            transport.subscriber::<TFMessage>(topics::TF_STATIC, &Qos::transient_local())?;
         let features = transport.publisher::<BevFeature>(&p.features_topic, &Qos::reliable(10))?;
         let states = transport.publisher::<AgentState>(&p.states_topic, &Qos::reliable(10))?;
         let period_ns = (1e9 / p.step_hz).round() as i64;
@@ -728,11 +729,11 @@ impl Default for AgentNodeParams {
             agent_id: String::new(),
             agent_type: AgentType::Cav,
             agent_index: 0,
-            points_topic: "lidar/points".into(),
+            points_topic: topics::LIDAR_POINTS.into(),
             points_qos: CloudQos::Reliable,
-            odometry_topic: "localization/odometry".into(),
-            features_topic: "/v2x/bev_features".into(),
-            states_topic: "/v2x/agent_states".into(),
+            odometry_topic: topics::ODOMETRY.into(),
+            features_topic: topics::BEV_FEATURES.into(),
+            states_topic: topics::AGENT_STATES.into(),
             step_hz: 2.0,
             history_frames: 5,
             model_config: "models/configs/lite.yaml".into(),

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use v2xpnp_msgs::rosgraph_msgs::Clock as ClockMsg;
-use v2xpnp_ros::Qos;
+use v2xpnp_ros::{topics, Qos};
 
 use crate::transport::{Result, Transport, TransportError, TransportExt, TypedSubscriber};
 
@@ -62,7 +62,7 @@ impl SimClock {
     /// When the subscription cannot be created.
     pub fn new(transport: &dyn Transport) -> Result<Self> {
         Ok(Self {
-            sub: transport.subscriber::<ClockMsg>("/clock", &Qos::reliable(10))?,
+            sub: transport.subscriber::<ClockMsg>(topics::CLOCK, &Qos::reliable(10))?,
             now: None,
             jump: None,
         })
@@ -166,7 +166,7 @@ mod tests {
         let mut clock = SimClock::new(&bus).unwrap();
         assert_eq!(clock.now_ns(), None);
         let p = bus
-            .publisher::<ClockMsg>("/clock", &Qos::reliable(10))
+            .publisher::<ClockMsg>(topics::CLOCK, &Qos::reliable(10))
             .unwrap();
         for t in [5_000_000_000i64, 6_000_000_000, 5_900_000_000] {
             p.publish(&ClockMsg {

@@ -40,7 +40,7 @@ use v2xpnp_msgs::feature::{self, Shape};
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
 use v2xpnp_msgs::visualization_msgs::MarkerArray;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
-use v2xpnp_ros::Qos;
+use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
@@ -728,11 +728,11 @@ impl Default for FusionNodeParams {
             agent_type: AgentType::Cav,
             agent_index: 0,
             collaboration_mode: CollaborationMode::Vc,
-            features_topic: "/v2x/bev_features".into(),
-            states_topic: "/v2x/agent_states".into(),
-            map_topic: "/map/vector".into(),
-            objects_topic: "perception/objects".into(),
-            markers_topic: "perception/markers".into(),
+            features_topic: topics::BEV_FEATURES.into(),
+            states_topic: topics::AGENT_STATES.into(),
+            map_topic: topics::MAP.into(),
+            objects_topic: topics::OBJECTS.into(),
+            markers_topic: topics::MARKERS.into(),
             comm_range_m: 50.0,
             max_delay_secs: 0.5,
             model_config: "models/configs/lite.yaml".into(),

@@ -47,6 +47,15 @@ pub fn agent_topic(agent: &str, suffix: &str) -> String {
     format!("/{agent}/{suffix}")
 }
 
+/// The agent of a per-agent topic `/<agent>/<suffix>` (one token), if it is one.
+pub fn agent_of<'a>(topic: &'a str, suffix: &str) -> Option<&'a str> {
+    topic
+        .strip_prefix('/')?
+        .strip_suffix(suffix)?
+        .strip_suffix('/')
+        .filter(|a| !a.is_empty() && !a.contains('/'))
+}
+
 /// A well-known topic: exact (`/clock`) or a suffix after one agent token
 /// (`/<agent>/lidar/points`).
 #[derive(Debug, Clone, Copy)]
@@ -186,6 +195,10 @@ mod tests {
         assert!(lookup("/a/b/lidar/points").is_none());
         assert!(lookup("/lidar/points").is_none());
         assert!(lookup("/unknown").is_none());
+        assert_eq!(agent_of("/cav1/lidar/points", LIDAR_POINTS), Some("cav1"));
+        assert_eq!(agent_of("/a/b/lidar/points", LIDAR_POINTS), None);
+        assert_eq!(agent_of("/lidar/points", LIDAR_POINTS), None);
+        assert_eq!(agent_topic("rsu1", ODOMETRY), "/rsu1/localization/odometry");
         assert_eq!(default_qos("/unknown"), Qos::default());
     }
 }

@@ -34,9 +34,9 @@ use v2xpnp_ros::{Durability, Qos, Reliability};
 use v2xpnp_rosbag::{BagReader, ReadOptions};
 
 /// The clock topic.
-pub const CLOCK_TOPIC: &str = "/clock";
+pub const CLOCK_TOPIC: &str = topics::CLOCK;
 /// Topics that are always latched (transient-local).
-pub const LATCHED_TOPICS: [&str; 2] = ["/map/vector", "/tf_static"];
+pub const LATCHED_TOPICS: [&str; 2] = [topics::MAP, topics::TF_STATIC];
 
 /// `v2xpnp play`.
 #[derive(Debug, Args)]

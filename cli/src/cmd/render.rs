@@ -20,6 +20,7 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_msgs::{cdr, RosMessage};
+use v2xpnp_ros::topics;
 use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 use v2xpnp_vocab::AgentType;
@@ -29,9 +30,6 @@ use crate::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPI
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
 pub const WINDOW_NS: u64 = 1_000_000_000;
-
-const LIDAR_SUFFIX: &str = "/lidar/points";
-const ODOM_SUFFIX: &str = "/localization/odometry";
 
 /// `v2xpnp render`.
 #[derive(Debug, Args)]
@@ -217,15 +215,14 @@ pub fn load_snapshot(
         .topics()
         .iter()
         .filter(|t| t.type_name.replace("/msg/", "/") == "sensor_msgs/PointCloud2")
-        .filter_map(|t| t.name.strip_suffix(LIDAR_SUFFIX))
-        .filter_map(|n| n.strip_prefix('/'))
-        .filter(|n| !n.is_empty() && !n.contains('/'))
+        .filter_map(|t| topics::agent_of(&t.name, topics::LIDAR_POINTS))
         .map(str::to_string)
         .collect();
     if cloud_agents.is_empty() {
         bail!(
-            "{}: no clouds (no /<agent>{LIDAR_SUFFIX} topic of type sensor_msgs/msg/PointCloud2)",
-            path.display()
+            "{}: no clouds (no /<agent>/{} topic of type sensor_msgs/msg/PointCloud2)",
+            path.display(),
+            topics::LIDAR_POINTS
         );
     }
     let declared = metadata_agents(meta);
@@ -264,30 +261,30 @@ pub fn load_snapshot(
     };
 
     // One pass over the window around the instant.
-    let lidar_topic = |n: &str| format!("/{n}{LIDAR_SUFFIX}");
-    let odom_topic = |n: &str| format!("/{n}{ODOM_SUFFIX}");
-    let mut topics: Vec<String> = Vec::new();
+    let lidar_topic = |n: &str| topics::agent_topic(n, topics::LIDAR_POINTS);
+    let odom_topic = |n: &str| topics::agent_topic(n, topics::ODOMETRY);
+    let mut wanted: Vec<String> = Vec::new();
     for n in &cloud_agents {
         if wants_cloud(n) {
-            topics.push(lidar_topic(n));
+            wanted.push(lidar_topic(n));
         }
         if has(&odom_topic(n)) {
-            topics.push(odom_topic(n));
+            wanted.push(odom_topic(n));
         }
     }
     if has(GROUND_TRUTH_TOPIC) {
-        topics.push(GROUND_TRUTH_TOPIC.to_string());
+        wanted.push(GROUND_TRUTH_TOPIC.to_string());
     }
     let distance = |t: u64| t.abs_diff(stamp_ns);
     let mut nearest: BTreeMap<String, RawMessage> = BTreeMap::new();
     let mut odometry: BTreeMap<String, Vec<(i64, Isometry3<f64>)>> = BTreeMap::new();
     let read = ReadOptions::new()
-        .topics(topics.iter().cloned())
+        .topics(wanted.iter().cloned())
         .start_ns(stamp_ns.saturating_sub(WINDOW_NS))
         .end_ns(stamp_ns.saturating_add(WINDOW_NS + 1));
     for raw in bag.read(&read)? {
         let raw = raw?;
-        if raw.topic.ends_with(ODOM_SUFFIX) {
+        if topics::agent_of(&raw.topic, topics::ODOMETRY).is_some() {
             let odom: Odometry = decode(&raw, path)?;
             odometry.entry(raw.topic.to_string()).or_default().push((
                 odom.header.stamp.as_nanos(),
