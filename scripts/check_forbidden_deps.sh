@@ -5,7 +5,10 @@
 # shared vocabulary (v2xpnp-vocab) and the ROS 2 tooling (v2xpnp-ros: parameters,
 # names, QoS, topics, launch files) on tch, any transport, the bag format or any
 # other v2xpnp crate but the messages (so their tests build without libtorch); the
-# bag crate (v2xpnp-rosbag) on tch and the transports; the metrics (v2xpnp-eval)
+# bag crate (v2xpnp-rosbag) on tch and the transports; the scenario-bag crate
+# (v2xpnp-data: samples, the simulator writer, the OpenCOOD converter) on tch, the
+# transports, the model or the command line (clap only behind its optional `clap`
+# feature, for the converter's option enums); the metrics (v2xpnp-eval)
 # and the simulator (v2xpnp-sim) on tch or any transport.
 #
 #   bash scripts/check_forbidden_deps.sh
@@ -58,6 +61,7 @@ check v2xpnp-vocab tch torch-sys mcap v2xpnp-ros v2xpnp-rosbag v2xpnp-sim v2xpnp
 check v2xpnp-ros tch torch-sys mcap v2xpnp-vocab v2xpnp-rosbag v2xpnp-sim v2xpnp-models \
   "${TRANSPORTS[@]}" || status=1
 check v2xpnp-rosbag tch torch-sys v2xpnp-models "${TRANSPORTS[@]}" || status=1
+check v2xpnp-data tch torch-sys v2xpnp-models v2xpnp-cli "${TRANSPORTS[@]}" || status=1
 check v2xpnp-eval tch torch-sys "${TRANSPORTS[@]}" || status=1
 check v2xpnp-sim tch torch-sys "${TRANSPORTS[@]}" || status=1
 exit "$status"

@@ -7,9 +7,7 @@
 //! [`Command`].
 
 pub mod cmd;
-pub mod opencood;
 pub mod render;
-pub mod simbag;
 
 use std::io::Write;
 

@@ -10,9 +10,9 @@ use std::path::Path;
 use std::process::Command;
 
 use nalgebra::Isometry3;
-use v2xpnp_cli::opencood::pcd::encode_pcd_binary;
-use v2xpnp_cli::simbag::{lidar_topic, odometry_topic};
 use v2xpnp_cli::{Cli, Command as CliCommand};
+use v2xpnp_data::opencood::pcd::encode_pcd_binary;
+use v2xpnp_data::simbag::{lidar_topic, odometry_topic};
 use v2xpnp_msgs::geometry_msgs::Pose;
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, ReadOptions};
@@ -200,7 +200,7 @@ fn simulate_to_opencood_and_convert_back() {
                 o.id
             );
             let s = &frame.objects[i];
-            assert_eq!(o.object_class, v2xpnp_cli::simbag::class_code(s.class));
+            assert_eq!(o.object_class, v2xpnp_data::simbag::class_code(s.class));
             assert!((o.dimensions.x - s.size_m.x).abs() < 1e-9);
             let names: Vec<String> = frame.seen_by(i).map(|a| agents[a].name.clone()).collect();
             assert_eq!(o.seen_by, names, "frame {k}, sim id {}", s.id);

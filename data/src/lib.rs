@@ -17,6 +17,14 @@
 //! }
 //! # Ok::<(), v2xpnp_data::DataError>(())
 //! ```
+//!
+//! Writing them too: [`simbag`] turns a simulated scenario into the messages of such a
+//! bag (what `v2xpnp simulate` writes), [`opencood`] converts between bags and the
+//! OpenCOOD / V2X-Real dataset layout (`v2xpnp convert opencood`, `--format opencood`).
+//! Must not depend on: tch, any transport, the command line.
+
+pub mod opencood;
+pub mod simbag;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -492,27 +500,21 @@ mod tests {
     fn samples_of_a_simulated_bag_have_history_poses_and_futures() {
         let dir = tempfile::tempdir().unwrap();
         let bag = dir.path().join("vc.mcap");
-        let mut out = Vec::new();
-        v2xpnp_cli::run_args(
-            [
-                "v2xpnp",
-                "simulate",
-                "--preset",
-                "vc",
-                "--seed",
-                "2",
-                "--duration-secs",
-                "3",
-                "--beams",
-                "16",
-                "--azimuth-resolution-deg",
-                "1.0",
-                "--out",
-                bag.to_str().unwrap(),
-            ],
-            &mut out,
-        )
-        .unwrap();
+        // What `v2xpnp simulate --preset vc --seed 2 --duration-secs 3 --beams 16
+        // --azimuth-resolution-deg 1.0` writes.
+        let mut cfg = v2xpnp_sim::ScenarioConfig::preset(v2xpnp_sim::Preset::Vc);
+        cfg.seed = 2;
+        cfg.duration_secs = 3.0;
+        for lidar in [&mut cfg.cav_lidar, &mut cfg.rsu_lidar] {
+            lidar.beams = 16;
+            lidar.azimuth_resolution_deg = 1.0;
+        }
+        let scenario = v2xpnp_sim::Scenario::new(cfg).unwrap();
+        let mut writer =
+            v2xpnp_rosbag::BagWriter::create_file(&bag, v2xpnp_rosbag::WriterOptions::default())
+                .unwrap();
+        simbag::write_scenario(&scenario, "vc", &mut writer, &mut |_| {}).unwrap();
+        writer.finish().unwrap();
         let scenario = ScenarioBag::open(&bag).unwrap();
         assert_eq!(scenario.agents.len(), 4);
         assert_eq!(scenario.agents[scenario.ego].name, "cav1");

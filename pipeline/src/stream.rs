@@ -17,29 +17,11 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use v2xpnp_data::{AgentMeta, GtObject, Sweep};
 use v2xpnp_models::map::MapPolyline;
-use v2xpnp_msgs::v2xpnp_msgs::GroundTruthObject;
-use v2xpnp_sim::{ObjectClass, Preset, Scenario, ScenarioConfig, FRAME_RATE_HZ};
+use v2xpnp_sim::{Preset, Scenario, ScenarioConfig, FRAME_RATE_HZ};
 use v2xpnp_vocab::AgentType;
 
 use crate::protocol::TRAIN_STREAM_SEEDS;
 use crate::scene::{ModelSweep, Rng};
-
-/// The `GroundTruthObject` class code of a simulator class (what the bag writer
-/// stores and [`crate::scene::VEHICLE_CLASSES`] selects).
-pub fn class_code(class: ObjectClass) -> u8 {
-    match class {
-        ObjectClass::Car => GroundTruthObject::CLASS_CAR,
-        ObjectClass::Pedestrian => GroundTruthObject::CLASS_PEDESTRIAN,
-        ObjectClass::Scooter => GroundTruthObject::CLASS_SCOOTER,
-        ObjectClass::Motorcycle => GroundTruthObject::CLASS_MOTORCYCLE,
-        ObjectClass::Bicycle => GroundTruthObject::CLASS_BICYCLE,
-        ObjectClass::Truck => GroundTruthObject::CLASS_TRUCK,
-        ObjectClass::Van => GroundTruthObject::CLASS_VAN,
-        ObjectClass::ConcreteTruck => GroundTruthObject::CLASS_CONCRETE_TRUCK,
-        ObjectClass::Bus => GroundTruthObject::CLASS_BUS,
-        ObjectClass::RoadBarrier => GroundTruthObject::CLASS_BARRIER,
-    }
-}
 
 /// One LiDAR density: beams and horizontal resolution, for CAVs and RSUs alike.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -292,7 +274,7 @@ fn frame_data(scenario: &Scenario, index: usize, cfg: &StreamConfig) -> Result<F
     for (i, o) in frame.objects.iter().enumerate() {
         let mut future_xy_m = vec![[f64::NAN, f64::NAN]; steps];
         let mut future_valid = vec![false; steps];
-        if crate::scene::is_vehicle(class_code(o.class)) {
+        if crate::scene::is_vehicle(v2xpnp_data::simbag::class_code(o.class)) {
             for (k, f) in scenario
                 .future(o.id, index, horizon, rate_hz)?
                 .iter()
@@ -305,7 +287,7 @@ fn frame_data(scenario: &Scenario, index: usize, cfg: &StreamConfig) -> Result<F
         }
         objects.push(GtObject {
             id: o.id,
-            class: class_code(o.class),
+            class: v2xpnp_data::simbag::class_code(o.class),
             center_m: [o.center_m.x, o.center_m.y, o.center_m.z],
             size_m: [o.size_m.x, o.size_m.y, o.size_m.z],
             yaw_rad: o.yaw_rad,

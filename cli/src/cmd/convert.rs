@@ -1,5 +1,5 @@
 //! `v2xpnp convert`: datasets into bags. `v2xpnp convert opencood DIR --out FILE.mcap`
-//! reads the OpenCOOD / V2X-Real layout (see [`crate::opencood`]).
+//! reads the OpenCOOD / V2X-Real layout (see [`v2xpnp_data::opencood`]).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -11,8 +11,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use v2xpnp_rosbag::{BagWriter, Compression, WriterOptions};
 
 use crate::cmd::simulate::CompressionArg;
-use crate::opencood::convert::{load, write_bag, CloudChoice, ConvertOptions, ConvertSummary};
-use crate::opencood::merge::MergeOptions;
+use v2xpnp_data::opencood::convert::{
+    load, write_bag, CloudChoice, ConvertOptions, ConvertSummary,
+};
+use v2xpnp_data::opencood::merge::MergeOptions;
 
 /// `v2xpnp convert`.
 #[derive(Debug, Args)]

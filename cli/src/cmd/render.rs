@@ -26,7 +26,7 @@ use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 use v2xpnp_vocab::AgentType;
 
 use crate::render::{palette, render_snapshot, AgentView, Snapshot, View};
-use crate::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
+use v2xpnp_data::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
 pub const WINDOW_NS: u64 = 1_000_000_000;

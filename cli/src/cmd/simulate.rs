@@ -10,11 +10,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use v2xpnp_rosbag::{BagWriter, Compression, WriterOptions};
 use v2xpnp_sim::{Preset, Scenario, ScenarioConfig};
 
-use crate::opencood::write::{
+use v2xpnp_data::opencood::write::{
     scenario_dir as opencood_scenario_dir, write_dataset, IdMode, WriteOptions,
 };
-use crate::opencood::CloudFormat;
-use crate::simbag::{write_scenario, SimSummary};
+use v2xpnp_data::opencood::CloudFormat;
+use v2xpnp_data::simbag::{write_scenario, SimSummary};
 
 /// Output layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

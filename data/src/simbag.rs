@@ -32,8 +32,8 @@ use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorM
 use v2xpnp_ros::{topics, Qos};
 use v2xpnp_rosbag::BagWriter;
 use v2xpnp_sim::{
-    frame_visibility, AgentFrame, AgentSpec, Frame, ObjectState, OcclusionStats, Scenario,
-    ScenarioConfig,
+    frame_visibility, AgentFrame, AgentSpec, Frame, ObjectClass, ObjectState, OcclusionStats,
+    Scenario, ScenarioConfig,
 };
 use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
 
@@ -52,7 +52,7 @@ pub const TF_STATIC_TOPIC: &str = topics::TF_STATIC;
 /// The world frame.
 pub const MAP_FRAME: &str = "map";
 
-pub use v2xpnp_data::{lidar_topic, odometry_topic};
+pub use crate::{lidar_topic, odometry_topic};
 
 /// `<agent>/lidar`.
 pub fn lidar_frame(agent: &str) -> String {
@@ -91,9 +91,23 @@ pub fn vector3(v: &nalgebra::Vector3<f64>) -> Vector3 {
     }
 }
 
-/// The `GroundTruthObject` class code of a simulator class (one definition, shared
-/// with the simulator stream of training).
-pub use v2xpnp_pipeline::stream::class_code;
+/// The `GroundTruthObject` class code of a simulator class (what the bag writer
+/// stores, the training stream uses and `v2xpnp_pipeline::scene::VEHICLE_CLASSES`
+/// selects: one definition).
+pub fn class_code(class: ObjectClass) -> u8 {
+    match class {
+        ObjectClass::Car => GroundTruthObject::CLASS_CAR,
+        ObjectClass::Pedestrian => GroundTruthObject::CLASS_PEDESTRIAN,
+        ObjectClass::Scooter => GroundTruthObject::CLASS_SCOOTER,
+        ObjectClass::Motorcycle => GroundTruthObject::CLASS_MOTORCYCLE,
+        ObjectClass::Bicycle => GroundTruthObject::CLASS_BICYCLE,
+        ObjectClass::Truck => GroundTruthObject::CLASS_TRUCK,
+        ObjectClass::Van => GroundTruthObject::CLASS_VAN,
+        ObjectClass::ConcreteTruck => GroundTruthObject::CLASS_CONCRETE_TRUCK,
+        ObjectClass::Bus => GroundTruthObject::CLASS_BUS,
+        ObjectClass::RoadBarrier => GroundTruthObject::CLASS_BARRIER,
+    }
+}
 
 /// The vector map message of a scenario, stamped at its first frame.
 pub fn vector_map_msg(scenario: &Scenario, map_id: &str) -> VectorMap {

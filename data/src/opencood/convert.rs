@@ -60,7 +60,8 @@ use crate::simbag::{
 };
 
 /// Which cloud file of a frame to read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum CloudChoice {
     /// `.pcd` when present, else `.bin`.
     #[default]

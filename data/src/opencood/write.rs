@@ -27,7 +27,8 @@ use super::{io, OpencoodError};
 use crate::simbag::SimSummary;
 
 /// Annotation ids in the written yaml files.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum IdMode {
     /// The simulator's track ids, the same for every agent.
     Global,

@@ -75,7 +75,8 @@ pub fn timestamp_stem(index: usize) -> String {
 }
 
 /// Cloud file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum CloudFormat {
     /// Binary PCD with x, y, z, intensity float32.
     Pcd,
