@@ -312,6 +312,19 @@ impl ModelConfig {
             .expect("configs/lite.yaml is valid")
     }
 
+    /// A small grid for unit tests: 16 m x 16 m of 1 m pillars in front of the
+    /// agent, the lite network otherwise.
+    #[cfg(test)]
+    pub(crate) fn test_small() -> Self {
+        let mut cfg = Self::lite();
+        cfg.grid.x_min_m = 0.0;
+        cfg.grid.x_max_m = 16.0;
+        cfg.grid.y_min_m = -8.0;
+        cfg.grid.y_max_m = 8.0;
+        cfg.grid.voxel_m = 1.0;
+        cfg
+    }
+
     /// Checks relations between fields that serde cannot.
     pub fn validate(&self) -> Result<(), String> {
         let g = &self.grid;

@@ -148,13 +148,7 @@ mod tests {
     use crate::config::ModelConfig;
 
     fn small_cfg() -> ModelConfig {
-        let mut cfg = ModelConfig::lite();
-        cfg.grid.x_min_m = 0.0;
-        cfg.grid.x_max_m = 16.0;
-        cfg.grid.y_min_m = -8.0;
-        cfg.grid.y_max_m = 8.0;
-        cfg.grid.voxel_m = 1.0;
-        cfg
+        ModelConfig::test_small()
     }
 
     /// Outputs with all scores at logit -10 except the given anchors.

@@ -16,7 +16,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n = 8 * 50 * 88;
     // Smooth values with zeros, like a compressed BEV map.
     let values: Vec<f32> = (0..n)
-        .map(|i| if i % 5 == 0 { 0.0 } else { ((i as f32) * 0.013).sin() * 3.0 })
+        .map(|i| {
+            if i % 5 == 0 {
+                0.0
+            } else {
+                ((i as f32) * 0.013).sin() * 3.0
+            }
+        })
         .collect();
     for codec in [Codec::None, Codec::Lz4] {
         let mut msg = BevFeature {

@@ -6,50 +6,36 @@ use crate::std_msgs::Header;
 
 const NANOS_PER_SEC: i64 = 1_000_000_000;
 
-impl Time {
-    /// Builds a time from nanoseconds since the epoch (floor division, so the
-    /// nanosecond part is always in `0..1e9`).
-    pub fn from_nanos(nanos: i64) -> Self {
-        Self {
-            sec: nanos.div_euclid(NANOS_PER_SEC) as i32,
-            nanosec: nanos.rem_euclid(NANOS_PER_SEC) as u32,
+/// `{sec: i32, nanosec: u32}` arithmetic, the same for `Time` and `Duration`.
+macro_rules! sec_nanosec {
+    ($ty:ident, $since:literal) => {
+        impl $ty {
+            /// Builds one from nanoseconds (floor division, so the nanosecond part is
+            /// always in `0..1e9`).
+            pub fn from_nanos(nanos: i64) -> Self {
+                Self {
+                    sec: nanos.div_euclid(NANOS_PER_SEC) as i32,
+                    nanosec: nanos.rem_euclid(NANOS_PER_SEC) as u32,
+                }
+            }
+            #[doc = concat!("Nanoseconds", $since, ".")]
+            pub fn as_nanos(&self) -> i64 {
+                i64::from(self.sec) * NANOS_PER_SEC + i64::from(self.nanosec)
+            }
+            /// Builds one from seconds.
+            pub fn from_secs_f64(secs: f64) -> Self {
+                Self::from_nanos((secs * 1e9).round() as i64)
+            }
+            #[doc = concat!("Seconds", $since, ".")]
+            pub fn as_secs_f64(&self) -> f64 {
+                self.as_nanos() as f64 * 1e-9
+            }
         }
-    }
-    /// Nanoseconds since the epoch.
-    pub fn as_nanos(&self) -> i64 {
-        i64::from(self.sec) * NANOS_PER_SEC + i64::from(self.nanosec)
-    }
-    /// Builds a time from seconds.
-    pub fn from_secs_f64(secs: f64) -> Self {
-        Self::from_nanos((secs * 1e9).round() as i64)
-    }
-    /// Seconds since the epoch.
-    pub fn as_secs_f64(&self) -> f64 {
-        self.as_nanos() as f64 * 1e-9
-    }
+    };
 }
 
-impl Duration {
-    /// Builds a duration from nanoseconds.
-    pub fn from_nanos(nanos: i64) -> Self {
-        Self {
-            sec: nanos.div_euclid(NANOS_PER_SEC) as i32,
-            nanosec: nanos.rem_euclid(NANOS_PER_SEC) as u32,
-        }
-    }
-    /// Nanoseconds.
-    pub fn as_nanos(&self) -> i64 {
-        i64::from(self.sec) * NANOS_PER_SEC + i64::from(self.nanosec)
-    }
-    /// Builds a duration from seconds.
-    pub fn from_secs_f64(secs: f64) -> Self {
-        Self::from_nanos((secs * 1e9).round() as i64)
-    }
-    /// Seconds.
-    pub fn as_secs_f64(&self) -> f64 {
-        self.as_nanos() as f64 * 1e-9
-    }
-}
+sec_nanosec!(Time, " since the epoch");
+sec_nanosec!(Duration, "");
 
 impl Quaternion {
     /// Rotation by `yaw_rad` about z.
