@@ -9,7 +9,9 @@
 # (v2xpnp-data: samples, the simulator writer, the OpenCOOD converter) on tch, the
 # transports, the model or the command line (clap only behind its optional `clap`
 # feature, for the converter's option enums); the metrics (v2xpnp-eval)
-# and the simulator (v2xpnp-sim) on tch or any transport.
+# and the simulator (v2xpnp-sim) on tch or any transport; the model (v2xpnp-models)
+# on the bag format or a transport; the trainer and evaluator (v2xpnp-pipeline) on
+# a transport or the nodes; the nodes on the command line or the trainer.
 #
 #   bash scripts/check_forbidden_deps.sh
 #
@@ -62,6 +64,9 @@ check v2xpnp-ros tch torch-sys mcap v2xpnp-vocab v2xpnp-rosbag v2xpnp-sim v2xpnp
   "${TRANSPORTS[@]}" || status=1
 check v2xpnp-rosbag tch torch-sys v2xpnp-models "${TRANSPORTS[@]}" || status=1
 check v2xpnp-data tch torch-sys v2xpnp-models v2xpnp-cli "${TRANSPORTS[@]}" || status=1
+check v2xpnp-models v2xpnp-rosbag v2xpnp-nodes mcap "${TRANSPORTS[@]}" || status=1
+check v2xpnp-pipeline v2xpnp-nodes v2xpnp-cli "${TRANSPORTS[@]}" || status=1
+check v2xpnp-nodes v2xpnp-cli v2xpnp-pipeline || status=1
 check v2xpnp-eval tch torch-sys "${TRANSPORTS[@]}" || status=1
 check v2xpnp-sim tch torch-sys "${TRANSPORTS[@]}" || status=1
 exit "$status"

@@ -5,6 +5,10 @@
 //! taking them and the output to write to. To add one (`simulate`, `train`, `eval`,
 //! `play`, `record`, `launch`, `demo`), add a module there and a variant to
 //! [`Command`].
+//!
+//! Owns argument parsing and orchestration only: bags are written and converted by
+//! `v2xpnp-data`, scored by `v2xpnp-pipeline`, launched by `v2xpnp-ros`. Nothing below
+//! depends on this crate.
 
 pub mod cmd;
 pub mod render;

@@ -3,6 +3,9 @@
 //! relative poses, agent types and the vector map to boxes and trajectories).
 //!
 //! See `models/DESIGN.md` for the stages, their files and the tensor conventions.
+//!
+//! Owns the network and its inference runtime; frames and agent types come from
+//! `v2xpnp_vocab`. Must not depend on: a transport, the bag format, the nodes.
 
 pub mod anchors;
 pub mod attention;

@@ -19,6 +19,10 @@
 //! assert_eq!(Point::TYPE_NAME, "geometry_msgs/msg/Point");
 //! assert_eq!(Point::DDS_TYPE_NAME, "geometry_msgs::msg::dds_::Point_");
 //! ```
+//!
+//! Owns the wire: message types, CDR, PointCloud2 I/O, the BevFeature payload codec.
+//! Must not depend on: tch, any transport (iceoryx2, ros2-client, rustdds, tokio),
+//! MCAP (`scripts/check_forbidden_deps.sh`).
 
 #![allow(clippy::derive_partial_eq_without_eq)]
 

@@ -17,6 +17,10 @@
 //!
 //! See `nodes/README.md` for the QoS each backend honours, the iceoryx2 settings,
 //! DDS pacing and the test harness.
+//!
+//! Owns the running nodes and their transports. ROS 2 tooling (parameters, names,
+//! QoS, topics, launch) is `v2xpnp-ros`; shared words are `v2xpnp-vocab`. Must not
+//! depend on: the command line, the trainer (`v2xpnp-pipeline`).
 
 pub mod agent;
 pub mod clock;

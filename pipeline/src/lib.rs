@@ -8,6 +8,9 @@
 //! - [`evaluate`]: the methods behind `v2xpnp eval`.
 //! - [`protocol`]: the disjoint train / validation / test seeds.
 //! - [`stream`]: training sweeps straight from the simulator (no bags).
+//!
+//! Owns what turns scenario bags into model inputs, scores and trained weights.
+//! Must not depend on: a transport or the nodes (it runs offline).
 
 pub mod evaluate;
 pub mod protocol;

@@ -39,6 +39,10 @@
 //! # Ok(())
 //! # }
 //! ```
+//!
+//! Owns the bag format (MCAP in the rosbag2 layout, `metadata.yaml`); QoS profiles are
+//! `v2xpnp_ros::Qos`. Must not depend on: tch, the model, any transport
+//! (`scripts/check_forbidden_deps.sh`).
 
 mod error;
 mod metadata_yaml;

@@ -50,6 +50,9 @@
 //! assert!(future.len() <= 6);
 //! # Ok::<(), v2xpnp_sim::SimError>(())
 //! ```
+//!
+//! Owns the simulated world (plain data, no messages: `v2xpnp_data::simbag` writes
+//! bags). Must not depend on: tch, any transport (`scripts/check_forbidden_deps.sh`).
 
 mod config;
 mod geom;
