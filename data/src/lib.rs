@@ -38,6 +38,7 @@ use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_ros::topics;
 use v2xpnp_rosbag::{BagReader, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
+use v2xpnp_vocab::{pose_at, PoseLookup};
 
 /// Errors reading samples.
 #[derive(Debug, thiserror::Error)]
@@ -333,23 +334,25 @@ impl ScenarioBag {
         &self.cloud_stamps
     }
 
-    /// The pose of `agent`'s lidar in `map` at `stamp_ns` (its odometry there, or the
-    /// nearest one within 50 ms).
+    /// The pose of `agent`'s lidar in `map` at `stamp_ns` (its odometry by the one
+    /// lookup policy, `v2xpnp_vocab::POSE_TOLERANCE_NS`).
     pub fn map_from_lidar(&self, agent: usize, stamp_ns: u64) -> Option<Isometry3<f64>> {
         Some(self.map_from_base(agent, stamp_ns)? * self.base_from_lidar[agent])
     }
 
-    /// The pose of `agent`'s `base_link` in `map` at `stamp_ns` (its odometry there,
-    /// or the nearest one within 50 ms).
+    /// The pose of `agent`'s `base_link` in `map` at `stamp_ns` (its odometry by
+    /// the one lookup policy, `v2xpnp_vocab::POSE_TOLERANCE_NS`).
     pub fn map_from_base(&self, agent: usize, stamp_ns: u64) -> Option<Isometry3<f64>> {
         let poses = self.odometry.get(agent)?;
-        let i = poses.partition_point(|(t, _)| *t < stamp_ns);
-        let best = [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| poses.get(j))
-            .min_by_key(|(t, _)| t.abs_diff(stamp_ns))?;
-        (best.0.abs_diff(stamp_ns) <= 50_000_000).then_some(best.1)
+        match pose_at(
+            poses.len(),
+            |i| poses[i].0 as i64,
+            |i| poses[i].1,
+            stamp_ns as i64,
+        ) {
+            PoseLookup::Found(pose, _) => Some(pose),
+            PoseLookup::TooFar { .. } | PoseLookup::Empty => None,
+        }
     }
 
     /// Stamps of the steps `samples` yields.

@@ -15,8 +15,9 @@
 //!   [`Runtime::agent_feature`], and publishes an `AgentState` and then the
 //!   `BevFeature` (F16, LZ4; one frame; pose = the model frame; frame
 //!   `<agent>/base_link`; `model_id` from the runtime; `sequence` +1 per feature).
-//! - **Odometry**: the nearest message to the cloud's stamp, within
-//!   [`ODOMETRY_TOLERANCE_NS`]; a step cloud waits (without blocking) until an
+//! - **Odometry**: the pose at the cloud's stamp by the one lookup policy
+//!   (`v2xpnp_vocab::pose_at`: interpolated between the messages around it, else the
+//!   nearest within [`ODOMETRY_TOLERANCE_NS`]); a step cloud waits (without blocking) until an
 //!   odometry message at or after its stamp or the next cloud arrives.
 //! - **Drops** (counted by reason in [`AgentNode::drops`], logged rate-limited):
 //!   `malformed_cloud`, `no_finite_points`, `no_tf_static`, `no_odometry`,
@@ -44,7 +45,7 @@ use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform, pose_of_iso};
-use v2xpnp_vocab::{points_to_model, AgentType, Pose2};
+use v2xpnp_vocab::{points_to_model, pose_at, AgentType, Pose2, PoseLookup, POSE_TOLERANCE_NS};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::drops::Drops;
@@ -53,8 +54,10 @@ use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
 
-/// Odometry farther than this from a cloud's stamp is not used for it (ns).
-pub const ODOMETRY_TOLERANCE_NS: i64 = 100_000_000;
+/// Odometry farther than this from a cloud's stamp is not used for it (ns); between
+/// two odometry messages the pose is interpolated (the one lookup policy,
+/// `v2xpnp_vocab::pose_at`).
+pub const ODOMETRY_TOLERANCE_NS: i64 = POSE_TOLERANCE_NS;
 
 /// A cloud this fraction of a period before the next step's grid point triggers it.
 pub const TRIGGER_TOLERANCE: f64 = 0.1;
@@ -503,22 +506,14 @@ impl<'r> AgentNode<'r> {
         if newest < t && !force {
             return Lookup::NotYet;
         }
-        let i = self.odom.partition_point(|(s, _, _)| *s < t);
-        let best = [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| self.odom.get(j))
-            .min_by_key(|(s, _, _)| (s - t).abs());
-        match best {
-            Some((s, iso, twist)) if (s - t).abs() <= ODOMETRY_TOLERANCE_NS => {
-                Lookup::Found(*iso, twist.clone())
-            }
-            Some((s, _, _)) => Lookup::Missing(format!(
+        match pose_at(self.odom.len(), |i| self.odom[i].0, |i| self.odom[i].1, t) {
+            PoseLookup::Found(iso, nearest) => Lookup::Found(iso, self.odom[nearest].2.clone()),
+            PoseLookup::TooFar { dt_ns } => Lookup::Missing(format!(
                 "the nearest odometry is {:.0} ms away (limit {} ms)",
-                (s - t).abs() as f64 * 1e-6,
+                dt_ns as f64 * 1e-6,
                 ODOMETRY_TOLERANCE_NS / 1_000_000
             )),
-            None => Lookup::Missing("no odometry received".into()),
+            PoseLookup::Empty => Lookup::Missing("no odometry received".into()),
         }
     }
 

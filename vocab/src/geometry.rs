@@ -17,6 +17,72 @@ use v2xpnp_msgs::geometry_msgs::{Point, Pose, Quaternion, Transform, Vector3};
 /// Height of every agent's model frame above its `base_link` (m).
 pub const MODEL_FRAME_HEIGHT_M: f64 = 1.9;
 
+/// How far from a cloud's stamp the poses used for it may be (ns). The one odometry
+/// / tf lookup policy of the agent node, the bag reader and the renderer
+/// ([`pose_at`]): at a pose's own stamp that pose; between two poses at most twice
+/// this apart, their interpolation (lerp + slerp, as tf2 does); otherwise the nearest
+/// pose within this tolerance; otherwise none.
+pub const POSE_TOLERANCE_NS: i64 = 100_000_000;
+
+/// The result of [`pose_at`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PoseLookup {
+    /// The pose at the stamp, and the index of the entry nearest to it.
+    Found(Isometry3<f64>, usize),
+    /// The nearest entry is `dt_ns` away: farther than [`POSE_TOLERANCE_NS`].
+    TooFar {
+        /// Its distance in time (ns).
+        dt_ns: i64,
+    },
+    /// No entries.
+    Empty,
+}
+
+/// The pose at `t` from `n` poses sorted by stamp (`stamp_of(i)` ns, `pose_of(i)`),
+/// by the policy of [`POSE_TOLERANCE_NS`].
+pub fn pose_at(
+    n: usize,
+    stamp_of: impl Fn(usize) -> i64,
+    pose_of: impl Fn(usize) -> Isometry3<f64>,
+    t: i64,
+) -> PoseLookup {
+    // First entry at or after t.
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if stamp_of(mid) < t {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    let before = lo.checked_sub(1);
+    let after = (lo < n).then_some(lo);
+    let Some(nearest) = [before, after]
+        .into_iter()
+        .flatten()
+        .min_by_key(|&i| (stamp_of(i) - t).abs())
+    else {
+        return PoseLookup::Empty;
+    };
+    let dt_ns = (stamp_of(nearest) - t).abs();
+    if dt_ns == 0 {
+        return PoseLookup::Found(pose_of(nearest), nearest);
+    }
+    if let (Some(a), Some(b)) = (before, after) {
+        let (ta, tb) = (stamp_of(a), stamp_of(b));
+        if tb > ta && tb - ta <= 2 * POSE_TOLERANCE_NS {
+            let f = (t - ta) as f64 / (tb - ta) as f64;
+            return PoseLookup::Found(pose_of(a).lerp_slerp(&pose_of(b), f), nearest);
+        }
+    }
+    if dt_ns <= POSE_TOLERANCE_NS {
+        PoseLookup::Found(pose_of(nearest), nearest)
+    } else {
+        PoseLookup::TooFar { dt_ns }
+    }
+}
+
 /// Wraps an angle to `(-pi, pi]` (the simulator's formula: its bags are bit-exact
 /// across releases, so this exact rounding is part of the contract).
 pub fn wrap_angle(a: f64) -> f64 {
@@ -216,6 +282,33 @@ mod tests {
             let w = wrap_angle(f64::from(k) * 0.77);
             assert!(w > -PI && w <= PI, "{w}");
         }
+    }
+
+    #[test]
+    fn poses_are_looked_up_by_one_policy() {
+        let ms = 1_000_000i64;
+        let stamps = [0i64, 100 * ms, 600 * ms];
+        let poses = [0.0, 10.0, 60.0].map(|x| Isometry3::translation(x, 0.0, 0.0));
+        let at = |t| pose_at(3, |i| stamps[i], |i| poses[i], t);
+        let x = |l: PoseLookup| match l {
+            PoseLookup::Found(p, i) => Some((p.translation.x, i)),
+            _ => None,
+        };
+        // Own stamp, interpolation between close poses, the nearest of far ones.
+        assert_eq!(x(at(100 * ms)), Some((10.0, 1)));
+        let (v, i) = x(at(40 * ms)).unwrap_or_default();
+        assert!((v - 4.0).abs() < 1e-9 && i == 0);
+        assert_eq!(x(at(150 * ms)), Some((10.0, 1)), "500 ms gap: nearest");
+        assert_eq!(
+            x(at(-100 * ms)),
+            Some((0.0, 0)),
+            "before the first: nearest"
+        );
+        assert_eq!(at(250 * ms), PoseLookup::TooFar { dt_ns: 150 * ms });
+        assert_eq!(
+            pose_at(0, |_| 0, |_| Isometry3::identity(), 5),
+            PoseLookup::Empty
+        );
     }
 
     #[test]

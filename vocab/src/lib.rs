@@ -18,7 +18,10 @@ mod agent;
 pub mod geometry;
 
 pub use agent::{AgentType, CollaborationMode, UnknownMode};
-pub use geometry::{points_to_model, wrap_angle, Pose2, MODEL_FRAME_HEIGHT_M};
+pub use geometry::{
+    points_to_model, pose_at, wrap_angle, Pose2, PoseLookup, MODEL_FRAME_HEIGHT_M,
+    POSE_TOLERANCE_NS,
+};
 
 /// The FNV-1a 64 offset basis (the usual seed of [`fnv1a`]).
 pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;

@@ -23,7 +23,7 @@ use v2xpnp_msgs::{cdr, RosMessage};
 use v2xpnp_ros::topics;
 use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
-use v2xpnp_vocab::AgentType;
+use v2xpnp_vocab::{AgentType, PoseLookup};
 
 use crate::render::{palette, render_snapshot, AgentView, Snapshot, View};
 use v2xpnp_data::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
@@ -110,21 +110,18 @@ pub struct SnapshotOptions {
     pub ego: Option<String>,
 }
 
-/// `map_from_base` at `stamp_ns`, interpolated between the odometry messages around
-/// it (the nearest end outside them); `odometry` sorted by header stamp.
+/// `map_from_base` at `stamp_ns` by the one lookup policy
+/// (`v2xpnp_vocab::pose_at`, the nodes' and the bag reader's); `odometry` sorted by
+/// header stamp.
 fn pose_at(odometry: &[(i64, Isometry3<f64>)], stamp_ns: i64) -> Option<Isometry3<f64>> {
-    let after = odometry.partition_point(|(t, _)| *t < stamp_ns);
-    match (
-        after.checked_sub(1).and_then(|i| odometry.get(i)),
-        odometry.get(after),
+    match v2xpnp_vocab::pose_at(
+        odometry.len(),
+        |i| odometry[i].0,
+        |i| odometry[i].1,
+        stamp_ns,
     ) {
-        (Some((t0, a)), Some((t1, b))) if t1 > t0 => {
-            let f = (stamp_ns - t0) as f64 / (t1 - t0) as f64;
-            Some(a.lerp_slerp(b, f))
-        }
-        (_, Some((_, b))) => Some(*b),
-        (Some((_, a)), None) => Some(*a),
-        (None, None) => None,
+        PoseLookup::Found(pose, _) => Some(pose),
+        PoseLookup::TooFar { .. } | PoseLookup::Empty => None,
     }
 }
 
