@@ -211,7 +211,7 @@ fn streamed_training_needs_no_bag_and_checks_its_arguments() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("s");
     let out_s = out_dir.to_str().unwrap();
-    let config = repo().join("models/configs/lite2.yaml");
+    let config = repo().join("models/configs/lite.yaml");
     let common = [
         "train",
         "--stream",
@@ -242,8 +242,8 @@ fn streamed_training_needs_no_bag_and_checks_its_arguments() {
         "1",
     ]);
     let text = run(&args).unwrap();
-    assert!(text.contains("lite2.safetensors"), "{text}");
-    assert!(out_dir.join("lite2_fcooper.safetensors").is_file());
+    assert!(text.contains("lite.safetensors"), "{text}");
+    assert!(out_dir.join("lite_fcooper.safetensors").is_file());
     let stages: Vec<String> = std::fs::read_to_string(out_dir.join("metrics.jsonl"))
         .unwrap()
         .lines()

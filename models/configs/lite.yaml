@@ -1,6 +1,8 @@
 # Real-time CPU variant (2 cores, 2 Hz steps): 0.8 m pillars over the same range,
 # two backbone blocks, 64 channels, windows up to 4, one map transformer layer.
-# Feature map 50 x 88 cells of 1.6 m.
+# Feature map 50 x 88 cells of 1.6 m. Training assigns centre-based anchor positives
+# (anchors.center_radius_m; inference does not read it). The config of the shipped
+# weights (models/weights/README.md: runs S1a-S6, made under the name lite2).
 name: lite
 grid:
   x_min_m: -70.4
@@ -63,6 +65,7 @@ anchors:
   rotations_deg: [0.0, 90.0]
   pos_iou: 0.6
   neg_iou: 0.45
+  center_radius_m: 1.2
 post:
   score_threshold: 0.2
   nms_iou: 0.15

@@ -340,7 +340,8 @@ mod tests {
     use super::*;
     use crate::config::ModelConfig;
 
-    /// A 10 x 8 feature grid of 1 m cells: x in [0, 10), y in [-4, 4).
+    /// A 10 x 8 feature grid of 1 m cells: x in [0, 10), y in [-4, 4); the IoU rule
+    /// alone (tests of the centre rule set `center_radius_m` themselves).
     fn setup() -> (Anchors, AnchorConfig) {
         let mut cfg = ModelConfig::lite();
         cfg.grid.x_min_m = 0.0;
@@ -348,6 +349,7 @@ mod tests {
         cfg.grid.y_min_m = -4.0;
         cfg.grid.y_max_m = 4.0;
         cfg.grid.voxel_m = 0.5;
+        cfg.anchors.center_radius_m = None;
         (Anchors::new(&cfg.anchors, &cfg.grid), cfg.anchors)
     }
 
