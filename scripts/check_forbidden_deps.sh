@@ -11,7 +11,8 @@
 # feature, for the converter's option enums); the metrics (v2xpnp-eval)
 # and the simulator (v2xpnp-sim) on tch or any transport; the model (v2xpnp-models)
 # on the bag format or a transport; the trainer and evaluator (v2xpnp-pipeline) on
-# a transport or the nodes; the nodes on the command line or the trainer.
+# a transport or the nodes; the nodes on the command line or the trainer; the
+# pictures (v2xpnp-render) on tch, a transport, the bag format or the model.
 #
 #   bash scripts/check_forbidden_deps.sh
 #
@@ -67,6 +68,7 @@ check v2xpnp-data tch torch-sys v2xpnp-models v2xpnp-cli "${TRANSPORTS[@]}" || s
 check v2xpnp-models v2xpnp-rosbag v2xpnp-nodes mcap "${TRANSPORTS[@]}" || status=1
 check v2xpnp-pipeline v2xpnp-nodes v2xpnp-cli "${TRANSPORTS[@]}" || status=1
 check v2xpnp-nodes v2xpnp-cli v2xpnp-pipeline || status=1
+check v2xpnp-render tch torch-sys mcap v2xpnp-rosbag v2xpnp-models "${TRANSPORTS[@]}" || status=1
 check v2xpnp-eval tch torch-sys "${TRANSPORTS[@]}" || status=1
 check v2xpnp-sim tch torch-sys "${TRANSPORTS[@]}" || status=1
 exit "$status"

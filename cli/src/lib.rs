@@ -11,7 +11,6 @@
 //! depends on this crate.
 
 pub mod cmd;
-pub mod render;
 
 use std::io::Write;
 

@@ -9,7 +9,6 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 use tiny_skia::Pixmap;
-use v2xpnp_cli::render::{palette, Rgba};
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::geometry_msgs::{Point, Pose, Quaternion, Transform, TransformStamped, Vector3};
 use v2xpnp_msgs::nav_msgs::Odometry;
@@ -19,6 +18,7 @@ use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, GroundTruthObject, Polyline, VectorMap};
+use v2xpnp_render::{palette, Rgba};
 use v2xpnp_ros::Qos;
 use v2xpnp_rosbag::{BagWriter, WriterOptions};
 

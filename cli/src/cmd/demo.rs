@@ -35,7 +35,7 @@ use v2xpnp_vocab::CollaborationMode;
 use v2xpnp_vocab::Pose2;
 
 use crate::cmd::eval::share_path;
-use crate::render::{BevCanvas, LegendEntry, LegendSymbol, Rgba};
+use v2xpnp_render::{BevCanvas, LegendEntry, LegendSymbol, Rgba};
 
 /// `v2xpnp demo`.
 #[derive(Debug, Args)]

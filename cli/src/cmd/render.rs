@@ -25,8 +25,8 @@ use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 use v2xpnp_vocab::{AgentType, PoseLookup};
 
-use crate::render::{palette, render_snapshot, AgentView, Snapshot, View};
 use v2xpnp_data::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
+use v2xpnp_render::{palette, render_snapshot, AgentView, Snapshot, View};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
 pub const WINDOW_NS: u64 = 1_000_000_000;
@@ -467,7 +467,7 @@ pub fn load_snapshot(
 }
 
 /// Renders the picture of the arguments.
-pub fn render(args: &RenderArgs) -> Result<(Snapshot, crate::render::BevCanvas)> {
+pub fn render(args: &RenderArgs) -> Result<(Snapshot, v2xpnp_render::BevCanvas)> {
     let bag = BagReader::open(&args.bag)
         .with_context(|| format!("cannot open the bag {}", args.bag.display()))?;
     let bounds = bag

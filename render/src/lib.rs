@@ -7,11 +7,12 @@
 //! and a title. Detections and predicted trajectories go on top with
 //! [`BevCanvas::draw_box_styled`] and [`BevCanvas::draw_trajectory`].
 //!
-//! `v2xpnp render` (see [`crate::cmd::render`]) composes these layers for one instant
-//! of a bag.
+//! `v2xpnp render` (`cli/src/cmd/render.rs`) composes these layers for one instant
+//! of a bag, the demo for its output. Owns drawing only: no bag reading, no model.
+//! Must not depend on: tch, a transport, the bag format.
 //!
 //! ```
-//! use v2xpnp_cli::render::{palette, BevCanvas};
+//! use v2xpnp_render::{palette, BevCanvas};
 //!
 //! let mut canvas = BevCanvas::new([0.0, 0.0], [20.0, 10.0], 4.0, palette::BACKGROUND)?;
 //! assert_eq!((canvas.width(), canvas.height()), (160, 80));
