@@ -12,7 +12,7 @@ use std::process::Command;
 use nalgebra::Isometry3;
 use v2xpnp_cli::{Cli, Command as CliCommand};
 use v2xpnp_data::opencood::pcd::encode_pcd_binary;
-use v2xpnp_data::simbag::{lidar_topic, odometry_topic};
+use v2xpnp_data::{lidar_topic, odometry_topic};
 use v2xpnp_msgs::geometry_msgs::Pose;
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, ReadOptions};

@@ -39,20 +39,10 @@ use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
 
 /// Name of the bag metadata record the simulator writes.
 pub const METADATA_NAME: &str = "v2xpnp_sim";
-/// Topic of the vector map.
-pub const MAP_TOPIC: &str = topics::MAP;
-/// Topic of the ground truth.
-pub const GROUND_TRUTH_TOPIC: &str = topics::GROUND_TRUTH;
-/// Topic of the simulation clock.
-pub const CLOCK_TOPIC: &str = topics::CLOCK;
-/// Topic of the dynamic transforms.
-pub const TF_TOPIC: &str = topics::TF;
-/// Topic of the static transforms.
-pub const TF_STATIC_TOPIC: &str = topics::TF_STATIC;
 /// The world frame.
 pub const MAP_FRAME: &str = "map";
 
-pub use crate::{lidar_topic, odometry_topic};
+use crate::{lidar_topic, odometry_topic};
 
 /// `<agent>/lidar`.
 pub fn lidar_frame(agent: &str) -> String {
@@ -264,13 +254,13 @@ pub fn add_topics_for(
     names: &[&str],
     with_map: bool,
 ) -> v2xpnp_rosbag::Result<()> {
-    writer.add_topic::<Clock>(CLOCK_TOPIC, &Qos::default())?;
-    writer.add_topic::<TFMessage>(TF_STATIC_TOPIC, &Qos::transient_local())?;
-    writer.add_topic::<TFMessage>(TF_TOPIC, &Qos::default())?;
+    writer.add_topic::<Clock>(topics::CLOCK, &Qos::default())?;
+    writer.add_topic::<TFMessage>(topics::TF_STATIC, &Qos::transient_local())?;
+    writer.add_topic::<TFMessage>(topics::TF, &Qos::default())?;
     if with_map {
-        writer.add_topic::<VectorMap>(MAP_TOPIC, &Qos::transient_local())?;
+        writer.add_topic::<VectorMap>(topics::MAP, &Qos::transient_local())?;
     }
-    writer.add_topic::<GroundTruth>(GROUND_TRUTH_TOPIC, &Qos::reliable(10))?;
+    writer.add_topic::<GroundTruth>(topics::GROUND_TRUTH, &Qos::reliable(10))?;
     for name in names {
         writer.add_topic::<Odometry>(&odometry_topic(name), &Qos::default())?;
         writer.add_topic::<PointCloud2>(&lidar_topic(name), &Qos::sensor_data())?;
@@ -294,8 +284,8 @@ pub fn write_scenario(
 
     let t0 = scenario.stamp_ns(0);
     let map_id = format!("{preset}-seed{}", cfg.seed);
-    writer.write(MAP_TOPIC, t0, &vector_map_msg(scenario, &map_id))?;
-    writer.write(TF_STATIC_TOPIC, t0, &tf_static_msg(scenario))?;
+    writer.write(topics::MAP, t0, &vector_map_msg(scenario, &map_id))?;
+    writer.write(topics::TF_STATIC, t0, &tf_static_msg(scenario))?;
 
     let mut occlusion = OcclusionStats::default();
     let mut objects_total = 0usize;
@@ -316,9 +306,9 @@ pub fn write_scenario(
             let t = frame.stamp_ns;
             occlusion.add(&frame_visibility(&frame, ego));
             objects_total += frame.objects.len();
-            writer.write(CLOCK_TOPIC, t, &Clock { clock: stamp(t) })?;
+            writer.write(topics::CLOCK, t, &Clock { clock: stamp(t) })?;
             writer.write(
-                GROUND_TRUTH_TOPIC,
+                topics::GROUND_TRUTH,
                 t,
                 &ground_truth_msg(t, &frame.objects, Some(&frame.agents), agents),
             )?;
@@ -331,7 +321,7 @@ pub fn write_scenario(
                 tf.transforms.push(tfs);
                 per_agent.push((frame.agents[k].agent, odom, pc));
             }
-            writer.write(TF_TOPIC, t, &tf)?;
+            writer.write(topics::TF, t, &tf)?;
             for (a, odom, pc) in per_agent {
                 let name = &agents[a].name;
                 writer.write(&odometry_topic(name), t, &odom)?;
@@ -348,7 +338,7 @@ pub fn write_scenario(
         if let Some(objects) = scenario.objects(k) {
             let t = scenario.stamp_ns(k);
             writer.write(
-                GROUND_TRUTH_TOPIC,
+                topics::GROUND_TRUTH,
                 t,
                 &ground_truth_msg(t, objects, None, agents),
             )?;

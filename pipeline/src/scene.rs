@@ -16,13 +16,18 @@ pub fn is_vehicle(class: u8) -> bool {
     VEHICLE_CLASSES.contains(&class)
 }
 
+/// An agent's type.
+pub fn agent_kind(a: &AgentMeta) -> AgentType {
+    if a.is_rsu {
+        AgentType::Rsu
+    } else {
+        AgentType::Cav
+    }
+}
+
 /// An agent's type code.
 pub fn agent_type(a: &AgentMeta) -> u8 {
-    if a.is_rsu {
-        AgentType::Rsu.code()
-    } else {
-        AgentType::Cav.code()
-    }
+    agent_kind(a).code()
 }
 
 /// One sweep in its agent's model frame.
@@ -167,13 +172,6 @@ pub fn grid_truth(
 /// accepts ([`CollaborationMode::accepts`], the one peer rule the fusion node also
 /// applies). `None` when the bag has no agent of the ego's type.
 pub fn participants(mode: CollaborationMode, bag: &ScenarioBag) -> Option<(usize, Vec<usize>)> {
-    let type_of = |a: &AgentMeta| {
-        if a.is_rsu {
-            AgentType::Rsu
-        } else {
-            AgentType::Cav
-        }
-    };
     let ego = match mode.ego_type() {
         AgentType::Cav if !bag.agents[bag.ego].is_rsu => bag.ego,
         AgentType::Cav => bag.agents.iter().position(|a| !a.is_rsu)?,
@@ -181,7 +179,7 @@ pub fn participants(mode: CollaborationMode, bag: &ScenarioBag) -> Option<(usize
     };
     let mut list = vec![ego];
     list.extend(
-        (0..bag.agents.len()).filter(|&i| i != ego && mode.accepts(type_of(&bag.agents[i]))),
+        (0..bag.agents.len()).filter(|&i| i != ego && mode.accepts(agent_kind(&bag.agents[i]))),
     );
     Some((ego, list))
 }

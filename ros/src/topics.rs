@@ -151,11 +151,7 @@ pub const WELL_KNOWN: &[WellKnown] = &[
 pub fn well_known(topic: &str) -> Option<&'static WellKnown> {
     WELL_KNOWN.iter().find(|w| {
         if w.per_agent {
-            topic
-                .strip_suffix(w.pattern)
-                .and_then(|a| a.strip_suffix('/'))
-                .is_some_and(|agent| agent.len() > 1 && agent[1..].find('/').is_none())
-                && topic.starts_with('/')
+            agent_of(topic, w.pattern).is_some()
         } else {
             topic == w.pattern
         }

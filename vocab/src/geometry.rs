@@ -46,7 +46,8 @@ pub fn pose_at(
     pose_of: impl Fn(usize) -> Isometry3<f64>,
     t: i64,
 ) -> PoseLookup {
-    // First entry at or after t.
+    // First entry at or after t (by hand: the callers hold slices and VecDeques,
+    // and std's partition_point needs one of them, not an index accessor).
     let (mut lo, mut hi) = (0, n);
     while lo < hi {
         let mid = lo + (hi - lo) / 2;

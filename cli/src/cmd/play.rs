@@ -34,7 +34,6 @@ use v2xpnp_ros::{Durability, Qos, Reliability};
 use v2xpnp_rosbag::{BagReader, ReadOptions};
 
 /// The clock topic.
-pub const CLOCK_TOPIC: &str = topics::CLOCK;
 /// Topics that are always latched (transient-local).
 pub const LATCHED_TOPICS: [&str; 2] = [topics::MAP, topics::TF_STATIC];
 
@@ -151,16 +150,16 @@ pub fn play(
             bail!("the bag has no topic {wanted}");
         }
     }
-    let has_clock = bag.topic(CLOCK_TOPIC).is_some();
+    let has_clock = bag.topic(topics::CLOCK).is_some();
     let selected: Vec<_> = bag
         .topics()
         .iter()
         .filter(|t| {
             args.topics.is_empty()
                 || args.topics.contains(&t.name)
-                || (t.name == CLOCK_TOPIC && !args.no_clock)
+                || (t.name == topics::CLOCK && !args.no_clock)
         })
-        .filter(|t| !(t.name == CLOCK_TOPIC && args.no_clock))
+        .filter(|t| !(t.name == topics::CLOCK && args.no_clock))
         .collect();
     let mut publishers: BTreeMap<String, Box<dyn Publisher>> = BTreeMap::new();
     for topic in &selected {
@@ -172,10 +171,10 @@ pub fn play(
         publishers.insert(topic.name.clone(), publisher);
     }
     let synth_clock = if !has_clock && !args.no_clock {
-        let qos = topic_qos(CLOCK_TOPIC, &[], args.reliable);
+        let qos = topic_qos(topics::CLOCK, &[], args.reliable);
         Some(
             transport
-                .publisher_raw(CLOCK_TOPIC, TypeInfo::of::<Clock>(), &qos)
+                .publisher_raw(topics::CLOCK, TypeInfo::of::<Clock>(), &qos)
                 .context("cannot publish /clock")?,
         )
     } else {

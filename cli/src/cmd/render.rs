@@ -25,7 +25,7 @@ use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
 use v2xpnp_vocab::{AgentType, PoseLookup};
 
-use v2xpnp_data::simbag::{GROUND_TRUTH_TOPIC, MAP_TOPIC, METADATA_NAME, TF_STATIC_TOPIC};
+use v2xpnp_data::simbag::METADATA_NAME;
 use v2xpnp_render::{palette, render_snapshot, AgentView, Snapshot, View};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
@@ -269,8 +269,8 @@ pub fn load_snapshot(
             wanted.push(odom_topic(n));
         }
     }
-    if has(GROUND_TRUTH_TOPIC) {
-        wanted.push(GROUND_TRUTH_TOPIC.to_string());
+    if has(topics::GROUND_TRUTH) {
+        wanted.push(topics::GROUND_TRUTH.to_string());
     }
     let distance = |t: u64| t.abs_diff(stamp_ns);
     let mut nearest: BTreeMap<String, RawMessage> = BTreeMap::new();
@@ -309,8 +309,8 @@ pub fn load_snapshot(
 
     // Static transforms: (parent, child) -> parent_from_child.
     let mut statics: BTreeMap<(String, String), Isometry3<f64>> = BTreeMap::new();
-    if has(TF_STATIC_TOPIC) {
-        for m in bag.messages::<TFMessage>(TF_STATIC_TOPIC)? {
+    if has(topics::TF_STATIC) {
+        for m in bag.messages::<TFMessage>(topics::TF_STATIC)? {
             for t in m?.msg.transforms {
                 let iso = iso_of_transform(&t.transform).with_context(|| {
                     format!(
@@ -326,8 +326,8 @@ pub fn load_snapshot(
     }
 
     let mut map: Option<VectorMap> = None;
-    if has(MAP_TOPIC) {
-        for m in bag.messages::<VectorMap>(MAP_TOPIC)? {
+    if has(topics::MAP) {
+        for m in bag.messages::<VectorMap>(topics::MAP)? {
             let m = m?;
             if map.is_none() || m.log_time_ns <= stamp_ns {
                 map = Some(m.msg);
@@ -335,10 +335,10 @@ pub fn load_snapshot(
         }
     }
 
-    let ground_truth = match nearest.remove(GROUND_TRUTH_TOPIC) {
+    let ground_truth = match nearest.remove(topics::GROUND_TRUTH) {
         Some(raw) => Some(decode::<GroundTruth>(&raw, path)?),
         None => {
-            if has(GROUND_TRUTH_TOPIC) {
+            if has(topics::GROUND_TRUTH) {
                 tracing::warn!(
                     "{}: no ground truth within 1 s of the instant",
                     path.display()

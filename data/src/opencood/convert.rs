@@ -52,12 +52,13 @@ use super::label::{read_label, FrameLabel};
 use super::merge::{merge, Annotation, MergeOptions, Merged};
 use super::pcd::{decode_bin, decode_pcd, Cloud};
 use super::{agent_names, io, is_cav_id, parse_obj_type, pose_to_isometry, OpencoodError};
+use v2xpnp_ros::topics;
 use v2xpnp_vocab::geometry::{pose_of_iso, transform_of_iso};
 
 use crate::simbag::{
-    add_topics_for, base_frame, class_code, lidar_frame, lidar_topic, odometry_topic, stamp,
-    vector3, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, MAP_FRAME, TF_STATIC_TOPIC, TF_TOPIC,
+    add_topics_for, base_frame, class_code, lidar_frame, stamp, vector3, MAP_FRAME,
 };
+use crate::{lidar_topic, odometry_topic};
 
 /// Which cloud file of a frame to read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -662,7 +663,7 @@ pub fn write_bag(
             })
             .collect(),
     };
-    writer.write(TF_STATIC_TOPIC, t0, &tf_static)?;
+    writer.write(topics::TF_STATIC, t0, &tf_static)?;
 
     let mut summary = ConvertSummary {
         scenario: loaded.files.name.clone(),
@@ -767,7 +768,7 @@ fn write_frame(
     summary: &mut ConvertSummary,
 ) -> Result<(), OpencoodError> {
     let agents = &loaded.files.agents;
-    writer.write(CLOCK_TOPIC, t, &Clock { clock: stamp(t) })?;
+    writer.write(topics::CLOCK, t, &Clock { clock: stamp(t) })?;
 
     let objects: Vec<GroundTruthObject> = loaded.merged.frames[k]
         .iter()
@@ -809,7 +810,7 @@ fn write_frame(
     summary.ground_truth_boxes += objects.len();
     summary.shared_boxes += objects.iter().filter(|o| o.seen_by.len() >= 2).count();
     writer.write(
-        GROUND_TRUTH_TOPIC,
+        topics::GROUND_TRUTH,
         t,
         &GroundTruth {
             header: Header::new(stamp(t), MAP_FRAME),
@@ -827,7 +828,7 @@ fn write_frame(
             });
         }
     }
-    writer.write(TF_TOPIC, t, &tf)?;
+    writer.write(topics::TF, t, &tf)?;
 
     for (ai, a) in agents.iter().enumerate() {
         let (Some(f), Some((pc, n))) = (&loaded.frames[ai][k], clouds[ai].take()) else {
