@@ -97,6 +97,23 @@ pub struct PillarConfig {
     pub max_pillars: usize,
     /// Output channels of the pillar feature net (64 in V2X-Real).
     pub channels: i64,
+    /// Which points a pillar with more than `max_points_per_pillar` keeps.
+    #[serde(default)]
+    pub sampling: PointSampling,
+}
+
+/// Which points a full pillar keeps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PointSampling {
+    /// The first points in input order (OpenPCDet's choice). A scanning LiDAR lists
+    /// its points column by column, so at 128 beams these are one thin azimuth slice
+    /// of the pillar.
+    #[default]
+    First,
+    /// Points evenly spaced over the pillar's input order (deterministic), so a dense
+    /// cloud's pillar keeps its whole extent, as a sparse one's does.
+    Even,
 }
 
 /// BaseBEVBackbone with upsampling and a shrink conv.

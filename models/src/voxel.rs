@@ -30,7 +30,9 @@
 //! Pillars come out sorted by cell index (row-major), so the output does not depend
 //! on the order of the points except for which points a full pillar keeps: within a
 //! pillar, points keep their input order and only the first `max_points_per_pillar`
-//! are kept. When more than `max_pillars` cells are occupied, the pillars kept are
+//! are kept (`pillars.sampling: first`, the default) or that many evenly spaced over
+//! the pillar's input order (`even`: a dense scan's pillar then keeps its whole
+//! extent instead of its first azimuth columns). When more than `max_pillars` cells are occupied, the pillars kept are
 //! those with the most kept points (ties: the lower cell index), which loses the
 //! fewest points; the kept ones are still listed in cell order.
 //!
@@ -44,7 +46,7 @@
 
 use tch::{Device, Kind, Tensor};
 
-use crate::config::{GridConfig, PillarConfig};
+use crate::config::{GridConfig, PillarConfig, PointSampling};
 use crate::error::ModelError;
 
 /// Features per point in a pillar (see the module documentation for the layout).
@@ -64,6 +66,8 @@ pub struct Voxelizer {
     cols: usize,
     max_points: usize,
     max_pillars: usize,
+    /// [`PointSampling::Even`]: full pillars keep evenly spaced points.
+    even: bool,
 }
 
 /// Pillars of one cloud, in plain Rust memory.
@@ -118,6 +122,7 @@ impl Voxelizer {
             cols: usize::try_from(grid.pillar_cols()).unwrap_or(0),
             max_points: pillars.max_points_per_pillar,
             max_pillars: pillars.max_pillars,
+            even: pillars.sampling == PointSampling::Even,
         }
     }
 
@@ -225,6 +230,11 @@ impl Voxelizer {
         let n_pillars = occupied.len();
         // The count table becomes the cell -> pillar + 1 table (0: no pillar, and
         // always for the dropped-point entry).
+        let totals: Vec<u32> = if self.even {
+            occupied.iter().map(|&c| counts[c as usize]).collect()
+        } else {
+            Vec::new()
+        };
         counts.fill(0);
         for (k, &c) in occupied.iter().enumerate() {
             counts[c as usize] = k as u32 + 1;
@@ -236,6 +246,7 @@ impl Voxelizer {
         let features = &mut out.features;
         features.resize(n_pillars * stride, 0.0);
         let mut filled = vec![0u32; n_pillars];
+        let mut seen = vec![0u32; if self.even { n_pillars } else { 0 }];
         let mut sums = vec![[0f32; 3]; n_pillars];
         for ((p, &i), &cell) in points.iter().zip(intensity).zip(&point_cell) {
             let k = cell_to_pillar[cell as usize];
@@ -243,6 +254,15 @@ impl Voxelizer {
                 continue;
             }
             let k = (k - 1) as usize;
+            if self.even {
+                // Point j of a pillar's t is kept when floor((j + 1) N / t) steps
+                // past floor(j N / t): exactly N evenly spaced points.
+                let (j, t, n) = (u64::from(seen[k]), u64::from(totals[k]), n_max as u64);
+                seen[k] += 1;
+                if t > n && (j + 1) * n / t == j * n / t {
+                    continue;
+                }
+            }
             let slot = filled[k] as usize;
             if slot >= n_max {
                 continue;
@@ -544,6 +564,49 @@ mod tests {
         // Pillar 0 kept its first two points (intensity 1 and 3), not the third.
         assert_eq!(p.point_features(0, 0)[3], 1.0);
         assert_eq!(p.point_features(0, 1)[3], 3.0);
+    }
+
+    #[test]
+    fn even_sampling_keeps_evenly_spaced_points_of_full_pillars() {
+        let mut cfg = ModelConfig::lite();
+        cfg.grid.x_min_m = 0.0;
+        cfg.grid.x_max_m = 4.0;
+        cfg.grid.y_min_m = -2.0;
+        cfg.grid.y_max_m = 2.0;
+        cfg.grid.z_min_m = -2.0;
+        cfg.grid.z_max_m = 2.0;
+        cfg.grid.voxel_m = 1.0;
+        cfg.pillars.max_points_per_pillar = 3;
+        cfg.pillars.sampling = PointSampling::Even;
+        let v = Voxelizer::new(&cfg.grid, &cfg.pillars);
+        // Cell (0,0): 9 points (intensity 0..9), cell (1,0): 2 points (not full).
+        let mut pts = Vec::new();
+        let mut inten = Vec::new();
+        for j in 0..9 {
+            pts.push([0.05 + 0.1 * j as f32, -1.5, 0.0]);
+            inten.push(j as f32);
+            if j < 2 {
+                pts.push([0.5, -0.5, 0.0]);
+                inten.push(100.0 + j as f32);
+            }
+        }
+        let p = v.voxelize(&pts, &inten).unwrap();
+        assert_eq!(p.coords, vec![[0, 0], [1, 0]]);
+        assert_eq!(p.num_points, vec![3, 2]);
+        // Points 2, 5 and 8 of nine: one from each third of the input order.
+        let kept: Vec<f32> = (0..3).map(|s| p.point_features(0, s)[3]).collect();
+        assert_eq!(kept, vec![2.0, 5.0, 8.0]);
+        // The mean offsets are over the kept points: x mean of points 2, 5, 8.
+        let mean_x = (0.25 + 0.55 + 0.85) / 3.0;
+        assert!((p.point_features(0, 0)[4] - (0.25 - mean_x)).abs() < 1e-5);
+        assert_eq!(p.point_features(1, 1)[3], 101.0);
+        // The default keeps the first three.
+        cfg.pillars.sampling = PointSampling::First;
+        let p = Voxelizer::new(&cfg.grid, &cfg.pillars)
+            .voxelize(&pts, &inten)
+            .unwrap();
+        let kept: Vec<f32> = (0..3).map(|s| p.point_features(0, s)[3]).collect();
+        assert_eq!(kept, vec![0.0, 1.0, 2.0]);
     }
 
     #[test]
