@@ -135,6 +135,25 @@ impl ReliabilityBin {
     }
 }
 
+/// A Platt scaling fit ([`ApAccumulator::platt_fit`]): calibrated score `sigmoid(scale
+/// * logit(score) + shift)`. The shape of `post.score_calibration` in a model config.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PlattScaling {
+    /// Factor on the score's logit.
+    pub scale: f64,
+    /// Added to the scaled logit.
+    pub shift: f64,
+}
+
+fn logit(p: f64) -> f64 {
+    let p = p.clamp(1e-6, 1.0 - 1e-6);
+    (p / (1.0 - p)).ln()
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
 /// Expected calibration error of reliability bins: the detection-weighted mean of
 /// `|precision - mean score|` (0 for a calibrated detector; `None` without
 /// detections).
@@ -209,6 +228,52 @@ impl ApAccumulator {
     /// True positives among them.
     pub fn num_true_positives(&self) -> usize {
         self.scored.iter().filter(|(_, tp)| *tp).count()
+    }
+
+    /// Platt scaling of the scores: `(scale, shift)` with `p = sigmoid(scale *
+    /// logit(score) + shift)` the maximum-likelihood logistic fit of "true positive"
+    /// on the score's logit (Newton's method). `None` with fewer than two detections
+    /// or without both true and false positives (no fit exists).
+    pub fn platt_fit(&self) -> Option<PlattScaling> {
+        let tp = self.num_true_positives();
+        if self.scored.len() < 2 || tp == 0 || tp == self.scored.len() {
+            return None;
+        }
+        let data: Vec<(f64, f64)> = self
+            .scored
+            .iter()
+            .map(|&(s, t)| (logit(s), if t { 1.0 } else { 0.0 }))
+            .collect();
+        let (mut a, mut b) = (1.0f64, 0.0f64);
+        for _ in 0..100 {
+            // Gradient and Hessian of the negative log-likelihood (a tiny ridge keeps
+            // the Hessian invertible when the scores are nearly constant).
+            let (mut ga, mut gb, mut haa, mut hab, mut hbb) = (0.0, 0.0, 1e-9, 0.0, 1e-9);
+            for &(x, y) in &data {
+                let p = sigmoid(a * x + b);
+                let w = (p * (1.0 - p)).max(1e-12);
+                ga += (p - y) * x;
+                gb += p - y;
+                haa += w * x * x;
+                hab += w * x;
+                hbb += w;
+            }
+            let det = haa * hbb - hab * hab;
+            if det.abs() < 1e-300 {
+                break;
+            }
+            let da = (hbb * ga - hab * gb) / det;
+            let db = (haa * gb - hab * ga) / det;
+            a -= da;
+            b -= db;
+            if !(a.is_finite() && b.is_finite()) {
+                return None;
+            }
+            if da.abs() < 1e-10 && db.abs() < 1e-10 {
+                break;
+            }
+        }
+        Some(PlattScaling { scale: a, shift: b })
     }
 
     /// The precision/recall curve over all frames, detections in global score order.
@@ -461,5 +526,29 @@ mod tests {
         b.add_frame(&f2.0, &f2.1, &f2.2);
         a.merge(&b);
         assert_eq!(a, one);
+    }
+
+    #[test]
+    fn platt_fit_recovers_a_known_miscalibration() {
+        // Scores s whose true-positive rate is sigmoid(2 logit(s) + 0.5), laid out
+        // deterministically: at each of 9 scores, 1,000 detections with that share
+        // of true positives.
+        let mut acc = ApAccumulator::new(0.5);
+        for k in 1..10 {
+            let s = k as f64 / 10.0;
+            let rate = sigmoid(2.0 * logit(s) + 0.5);
+            let tps = (rate * 1000.0).round() as usize;
+            for i in 0..1000 {
+                acc.scored.push((s, i < tps));
+            }
+        }
+        let fit = acc.platt_fit().unwrap();
+        assert!((fit.scale - 2.0).abs() < 0.02, "{fit:?}");
+        assert!((fit.shift - 0.5).abs() < 0.02, "{fit:?}");
+        // No fit without both outcomes.
+        let mut all_tp = ApAccumulator::new(0.5);
+        all_tp.scored = vec![(0.3, true), (0.7, true)];
+        assert_eq!(all_tp.platt_fit(), None);
+        assert_eq!(ApAccumulator::new(0.5).platt_fit(), None);
     }
 }

@@ -51,7 +51,9 @@ pub mod prediction;
 pub mod range;
 pub mod report;
 
-pub use ap::{expected_calibration_error, ApAccumulator, ReliabilityBin, AP_IOU_THRESHOLDS};
+pub use ap::{
+    expected_calibration_error, ApAccumulator, PlattScaling, ReliabilityBin, AP_IOU_THRESHOLDS,
+};
 pub use epa::{EpaAccumulator, EpaConfig};
 pub use iou::{iou, iou_matrix, Box2};
 pub use object::{ClassFilter, ClassId, Detection, GroundTruthBox, AUTOWARE_VEHICLE_CLASSES};

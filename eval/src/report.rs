@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize, Serializer};
 use v2xpnp_vocab::CollaborationMode;
 
 use crate::ap::{
-    expected_calibration_error, greedy_match_in_order, score_order, ApAccumulator, ReliabilityBin,
-    AP_IOU_THRESHOLDS,
+    expected_calibration_error, greedy_match_in_order, score_order, ApAccumulator, PlattScaling,
+    ReliabilityBin, AP_IOU_THRESHOLDS,
 };
 use crate::epa::{EpaAccumulator, EpaConfig};
 use crate::iou::{iou_matrix, Box2};
@@ -120,6 +120,9 @@ pub struct Calibration {
     /// False positives at IoU 0.5 that overlap (IoU >= 0.5) an object a higher-scoring
     /// detection already matched: boxes NMS left twice on one object.
     pub duplicates: usize,
+    /// The Platt scaling that would calibrate these scores (true positives at IoU
+    /// 0.5), for `post.score_calibration`; `None` where no fit exists.
+    pub platt: Option<PlattScaling>,
 }
 
 fn finite2(p: [f64; 2]) -> bool {
@@ -314,6 +317,7 @@ impl Evaluator {
             detections: self.ap[1].num_detections(),
             ground_truth: self.ap[1].num_gt(),
             duplicates: self.duplicates,
+            platt: self.ap[1].platt_fit(),
         }
     }
 

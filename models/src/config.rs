@@ -271,6 +271,31 @@ pub struct PostConfig {
     pub max_candidates: usize,
     /// Most boxes kept after NMS.
     pub max_detections: usize,
+    /// Platt scaling of the kept boxes' scores, fitted on validation for the weights
+    /// this config ships with (`v2xpnp eval --calibration`'s `platt`); thresholds and
+    /// NMS use the network's own score. None: the sigmoid score as it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score_calibration: Option<ScoreCalibration>,
+}
+
+/// Calibrated score `sigmoid(scale * logit(score) + shift)` (Platt scaling): monotone,
+/// so the ranking, AP and NMS are those of the raw score.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScoreCalibration {
+    /// Factor on the score's logit (> 0).
+    pub scale: f64,
+    /// Added to the scaled logit.
+    pub shift: f64,
+}
+
+impl ScoreCalibration {
+    /// The calibrated score of a sigmoid score in `(0, 1)`.
+    pub fn apply(&self, score: f32) -> f32 {
+        let p = f64::from(score).clamp(1e-6, 1.0 - 1e-6);
+        let z = self.scale * (p / (1.0 - p)).ln() + self.shift;
+        (1.0 / (1.0 + (-z).exp())) as f32
+    }
 }
 
 /// Loss weights and parameters.

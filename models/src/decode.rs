@@ -4,7 +4,8 @@
 //! `post.score_threshold` (strictly), at most `post.max_candidates` of them by score,
 //! boxes decoded from their residuals ([`crate::box_coder::decode`]), trajectories
 //! made absolute (decoded box centre + the head's relative positions), then rotated
-//! NMS ([`crate::nms::nms`], IoU `post.nms_iou`) down to `post.max_detections`.
+//! NMS ([`crate::nms::nms`], IoU `post.nms_iou`) down to `post.max_detections`;
+//! last the kept scores are calibrated (`post.score_calibration`, when set).
 //! Boxes with a non-finite value are dropped. The yaw is wrapped to `(-pi, pi]`.
 //! Everything is in the frame of the grid the heads ran on (the ego's model frame
 //! for `EgoFusion`).
@@ -24,7 +25,8 @@ use crate::nms::nms;
 pub struct DetectedObject {
     /// `[x, y, z, l, w, h, yaw]` in the grid frame (m, rad).
     pub box7: [f32; 7],
-    /// Sigmoid score in `(score_threshold, 1]`.
+    /// Sigmoid score in `(score_threshold, 1]`, or its calibration
+    /// (`post.score_calibration`, applied after the threshold and NMS).
     pub score: f32,
     /// `T_f` absolute future centres `[x, y]` in the grid frame (m), one per future
     /// step (`head.future_period_secs` apart, the first one period ahead).
@@ -123,9 +125,10 @@ pub fn decode(
                     .map(|j| {
                         let bx = cand_boxes[j];
                         let tr = &traj[cand_rows[j] * steps * 2..][..steps * 2];
+                        let raw = cand_scores[j];
                         DetectedObject {
                             box7: bx,
-                            score: cand_scores[j],
+                            score: cfg.score_calibration.map_or(raw, |c| c.apply(raw)),
                             trajectory: tr
                                 .chunks_exact(2)
                                 .map(|p| [bx[0] + p[0], bx[1] + p[1]])
@@ -238,6 +241,22 @@ mod tests {
         post.max_candidates = 100;
         post.max_detections = 1;
         assert_eq!(decode(&out, &anchors, &post).unwrap()[0].len(), 1);
+        // Calibration maps the kept scores after the threshold and NMS: the same
+        // boxes in the same order, scores sigmoid(2 logit(s) + 1).
+        let mut post = cfg.post.clone();
+        post.score_calibration = Some(crate::config::ScoreCalibration {
+            scale: 2.0,
+            shift: 1.0,
+        });
+        let raw = &decode(&out, &anchors, &cfg.post).unwrap()[0];
+        let cal = &decode(&out, &anchors, &post).unwrap()[0];
+        assert_eq!(raw.len(), cal.len());
+        for (r, c) in raw.iter().zip(cal) {
+            assert_eq!(r.box7, c.box7);
+            let logit = (r.score / (1.0 - r.score)).ln();
+            let want = 1.0 / (1.0 + (-(2.0 * logit + 1.0)).exp());
+            assert!((c.score - want).abs() < 1e-5, "{} -> {}", r.score, c.score);
+        }
     }
 
     #[test]
