@@ -24,21 +24,16 @@
 //! Must not depend on: tch, any transport, the command line.
 
 pub mod opencood;
+pub mod read;
 pub mod simbag;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use nalgebra::Isometry3;
-use v2xpnp_msgs::nav_msgs::Odometry;
-use v2xpnp_msgs::pointcloud::{read_points, ReadOptions as CloudReadOptions};
-use v2xpnp_msgs::sensor_msgs::PointCloud2;
-use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_ros::topics;
-use v2xpnp_rosbag::{BagReader, ReadOptions};
-use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
-use v2xpnp_vocab::{pose_at, PoseLookup};
+use v2xpnp_rosbag::BagReader;
 
 /// Errors reading samples.
 #[derive(Debug, thiserror::Error)]
@@ -174,7 +169,7 @@ pub struct ScenarioBag {
     /// The vector map, if the bag has one.
     pub map: Option<VectorMap>,
     base_from_lidar: Vec<Isometry3<f64>>,
-    odometry: Vec<Vec<(u64, Isometry3<f64>)>>,
+    odometry: Vec<Vec<(i64, Isometry3<f64>)>>,
     ground_truth: BTreeMap<u64, GroundTruth>,
     cloud_stamps: Vec<u64>,
 }
@@ -189,24 +184,6 @@ pub fn odometry_topic(agent: &str) -> String {
     topics::agent_topic(agent, topics::ODOMETRY)
 }
 
-/// Parses `name:index:kind,...` (the simulator's and the converter's `agents` entry).
-fn parse_agents(entry: &str) -> Vec<AgentMeta> {
-    entry
-        .split(',')
-        .filter_map(|a| {
-            let mut parts = a.split(':');
-            let name = parts.next()?.to_string();
-            let index: i32 = parts.next()?.parse().ok()?;
-            let is_rsu = parts.next().map_or(index < 0, |k| k == "rsu");
-            Some(AgentMeta {
-                name,
-                index,
-                is_rsu,
-            })
-        })
-        .collect()
-}
-
 impl ScenarioBag {
     /// Opens a bag and loads its agents, map, poses and ground truth.
     pub fn open(path: &Path) -> Result<Self> {
@@ -215,14 +192,12 @@ impl ScenarioBag {
             path: path.to_path_buf(),
             what,
         };
-        let meta = ["v2xpnp_sim", "v2xpnp_convert"]
-            .iter()
-            .find_map(|n| reader.metadata_record(n))
-            .map(|m| m.entries.clone())
+        let meta = read::scenario_metadata(&reader)
+            .cloned()
             .unwrap_or_default();
         let mut agents = meta
             .get("agents")
-            .map(|a| parse_agents(a))
+            .map(|a| read::parse_agents(a))
             .unwrap_or_default();
         if agents.is_empty() {
             // Fall back to the cloud topics: /<agent>/lidar/points.
@@ -252,32 +227,16 @@ impl ScenarioBag {
             .and_then(|e| agents.iter().position(|a| &a.name == e))
             .unwrap_or(0);
 
-        let map = if reader.topic(topics::MAP).is_some() {
-            reader
-                .messages::<VectorMap>("/map/vector")?
-                .next()
-                .transpose()?
-                .map(|s| s.msg)
-        } else {
-            None
-        };
-        let mut base_from_lidar = vec![Isometry3::identity(); agents.len()];
-        if reader.topic(topics::TF_STATIC).is_some() {
-            for tf in reader.messages::<TFMessage>(topics::TF_STATIC)? {
-                for t in tf?.msg.transforms {
-                    if let Some(i) = agents.iter().position(|a| {
-                        t.header.frame_id == format!("{}/base_link", a.name)
-                            && t.child_frame_id == format!("{}/lidar", a.name)
-                    }) {
-                        base_from_lidar[i] = iso_of_transform(&t.transform).ok_or_else(|| {
-                            not(format!(
-                                "/tf_static {} -> {}: a non-finite value or a zero quaternion",
-                                t.header.frame_id, t.child_frame_id
-                            ))
-                        })?;
-                    }
-                }
-            }
+        let map = read::vector_map(&reader, None)?;
+        let statics = read::static_transforms(&reader)?;
+        let mut base_from_lidar = Vec::with_capacity(agents.len());
+        for a in &agents {
+            let pair = (format!("{}/base_link", a.name), format!("{}/lidar", a.name));
+            base_from_lidar.push(match statics.get(&pair) {
+                None => Isometry3::identity(),
+                Some(Some(iso)) => *iso,
+                Some(None) => return Err(read::bad_static_transform(path, &pair.0, &pair.1)),
+            });
         }
         let mut odometry = Vec::with_capacity(agents.len());
         for a in &agents {
@@ -285,18 +244,7 @@ impl ScenarioBag {
             if reader.topic(&topic).is_none() {
                 return Err(not(format!("no {topic}")));
             }
-            let mut poses = Vec::new();
-            for o in reader.messages::<Odometry>(&topic)? {
-                let o = o?;
-                let stamp = o.msg.header.stamp.as_nanos().max(0) as u64;
-                let pose = iso_of_pose(&o.msg.pose.pose).ok_or_else(|| {
-                    not(format!(
-                        "{topic} at {stamp} ns: a non-finite value or a zero quaternion"
-                    ))
-                })?;
-                poses.push((stamp, pose));
-            }
-            odometry.push(poses);
+            odometry.push(read::odometry(&reader, &topic, None)?);
         }
         let mut ground_truth = BTreeMap::new();
         if reader.topic(topics::GROUND_TRUTH).is_some() {
@@ -343,16 +291,7 @@ impl ScenarioBag {
     /// The pose of `agent`'s `base_link` in `map` at `stamp_ns` (its odometry by
     /// the one lookup policy, `v2xpnp_vocab::POSE_TOLERANCE_NS`).
     pub fn map_from_base(&self, agent: usize, stamp_ns: u64) -> Option<Isometry3<f64>> {
-        let poses = self.odometry.get(agent)?;
-        match pose_at(
-            poses.len(),
-            |i| poses[i].0 as i64,
-            |i| poses[i].1,
-            stamp_ns as i64,
-        ) {
-            PoseLookup::Found(pose, _) => Some(pose),
-            PoseLookup::TooFar { .. } | PoseLookup::Empty => None,
-        }
+        read::pose_in(self.odometry.get(agent)?, stamp_ns as i64)
     }
 
     /// Stamps of the steps `samples` yields.
@@ -456,30 +395,10 @@ impl ScenarioBag {
     /// The sweep of `agent` within 5 ms of `stamp_ns`, if any.
     pub fn sweep(&self, agent: usize, stamp_ns: u64) -> Result<Option<Sweep>> {
         let topic = lidar_topic(&self.agents[agent].name);
-        if self.reader.topic(&topic).is_none() {
-            return Ok(None);
-        }
-        let window = 5_000_000;
-        let options = ReadOptions::new()
-            .topics([topic.clone()])
-            .start_ns(stamp_ns.saturating_sub(window))
-            .end_ns(stamp_ns + window + 1);
-        let Some(raw) = self.reader.read(&options)?.next().transpose()? else {
+        let Some(raw) = read::nearest(&self.reader, &topic, stamp_ns, 5_000_000)? else {
             return Ok(None);
         };
-        let cloud: PointCloud2 =
-            v2xpnp_msgs::cdr::decode(&raw.data).map_err(|e| DataError::NotAScenario {
-                path: self.path.clone(),
-                what: format!("{topic} at {} ns: {e}", raw.log_time_ns),
-            })?;
-        let points = read_points(&cloud, &CloudReadOptions::default()).map_err(|source| {
-            DataError::Cloud {
-                path: self.path.clone(),
-                topic: topic.clone(),
-                stamp_ns: raw.log_time_ns,
-                source,
-            }
-        })?;
+        let (_, points) = read::cloud(&self.path, &raw)?;
         let Some(map_from_base) = self.map_from_base(agent, raw.log_time_ns) else {
             return Ok(None);
         };

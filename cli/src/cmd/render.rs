@@ -4,9 +4,9 @@
 //!
 //! For each agent the cloud nearest the instant is drawn, placed by the agent's
 //! odometry interpolated at the cloud's stamp composed with the `/tf_static`
-//! transform `<agent>/base_link` -> `<agent>/lidar`.
+//! transform `<agent>/base_link` -> `<agent>/lidar`. The bag is read through
+//! `v2xpnp_data::read`, the lookups `ScenarioBag` uses.
 
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -14,18 +14,13 @@ use std::time::Instant;
 use anyhow::{bail, Context as _, Result};
 use clap::Args;
 use nalgebra::{Isometry3, Point3};
-use v2xpnp_msgs::nav_msgs::Odometry;
-use v2xpnp_msgs::pointcloud::{read_points, ReadOptions as PointReadOptions};
-use v2xpnp_msgs::sensor_msgs::PointCloud2;
-use v2xpnp_msgs::tf2_msgs::TFMessage;
-use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
-use v2xpnp_msgs::{cdr, RosMessage};
+use v2xpnp_msgs::v2xpnp_msgs::GroundTruth;
 use v2xpnp_ros::topics;
-use v2xpnp_rosbag::{BagReader, RawMessage, ReadOptions};
-use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
-use v2xpnp_vocab::{AgentType, PoseLookup};
+use v2xpnp_rosbag::BagReader;
+use v2xpnp_vocab::AgentType;
 
 use v2xpnp_data::simbag::METADATA_NAME;
+use v2xpnp_data::{lidar_topic, odometry_topic, read};
 use v2xpnp_render::{palette, render_snapshot, AgentView, Snapshot, View};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
@@ -110,54 +105,9 @@ pub struct SnapshotOptions {
     pub ego: Option<String>,
 }
 
-/// `map_from_base` at `stamp_ns` by the one lookup policy
-/// (`v2xpnp_vocab::pose_at`, the nodes' and the bag reader's); `odometry` sorted by
-/// header stamp.
-fn pose_at(odometry: &[(i64, Isometry3<f64>)], stamp_ns: i64) -> Option<Isometry3<f64>> {
-    match v2xpnp_vocab::pose_at(
-        odometry.len(),
-        |i| odometry[i].0,
-        |i| odometry[i].1,
-        stamp_ns,
-    ) {
-        PoseLookup::Found(pose, _) => Some(pose),
-        PoseLookup::TooFar { .. } | PoseLookup::Empty => None,
-    }
-}
-
 fn yaw_of(iso: &Isometry3<f64>) -> f64 {
     let (_, _, yaw) = iso.rotation.euler_angles();
     yaw
-}
-
-fn decode<T: RosMessage>(raw: &RawMessage, path: &Path) -> Result<T> {
-    cdr::decode::<T>(&raw.data).with_context(|| {
-        format!(
-            "{}: cannot decode {} on {} at {} ns",
-            path.display(),
-            raw.type_name,
-            raw.topic,
-            raw.log_time_ns
-        )
-    })
-}
-
-/// The agents' kinds from the simulator's metadata `agents` entry
-/// (`name:id:kind,...`), in its order.
-fn metadata_agents(meta: Option<&BTreeMap<String, String>>) -> Vec<(String, Option<String>)> {
-    meta.and_then(|m| m.get("agents"))
-        .map(|s| {
-            s.split(',')
-                .filter(|e| !e.is_empty())
-                .map(|e| {
-                    let mut parts = e.split(':');
-                    let name = parts.next().unwrap_or_default().to_string();
-                    let kind = parts.nth(1).map(str::to_string);
-                    (name, kind)
-                })
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// Resolves `--time` / `--stamp-ns` (default: the middle) to a log time within the
@@ -205,7 +155,6 @@ pub fn load_snapshot(
 ) -> Result<Snapshot> {
     let path = bag.path();
     let meta = bag.metadata_record(METADATA_NAME).map(|m| &m.entries);
-    let has = |topic: &str| bag.topic(topic).is_some();
 
     // Agents: every `/<agent>/lidar/points` cloud topic, in the metadata's order.
     let mut cloud_agents: Vec<String> = bag
@@ -222,20 +171,21 @@ pub fn load_snapshot(
             topics::LIDAR_POINTS
         );
     }
-    let declared = metadata_agents(meta);
+    let declared = meta
+        .and_then(|m| m.get("agents"))
+        .map(|a| read::parse_agents(a))
+        .unwrap_or_default();
     let rank = |n: &str| {
         declared
             .iter()
-            .position(|(d, _)| d == n)
+            .position(|d| d.name == n)
             .unwrap_or(usize::MAX)
     };
     cloud_agents.sort_by(|a, b| rank(a).cmp(&rank(b)).then(a.cmp(b)));
-    let kind_of = |n: &str| {
-        let kind = declared
-            .iter()
-            .find(|(d, _)| d == n)
-            .and_then(|(_, k)| k.as_deref());
-        AgentType::guess(n, kind)
+    let kind_of = |n: &str| match declared.iter().find(|d| d.name == n) {
+        Some(d) if d.is_rsu => AgentType::Rsu,
+        Some(_) => AgentType::Cav,
+        None => AgentType::guess(n, None),
     };
 
     if let Some(wanted) = &options.agents {
@@ -257,88 +207,16 @@ pub fn load_snapshot(
                 .is_none_or(|w| w.iter().any(|x| x == n))
     };
 
-    // One pass over the window around the instant.
-    let lidar_topic = |n: &str| topics::agent_topic(n, topics::LIDAR_POINTS);
-    let odom_topic = |n: &str| topics::agent_topic(n, topics::ODOMETRY);
-    let mut wanted: Vec<String> = Vec::new();
-    for n in &cloud_agents {
-        if wants_cloud(n) {
-            wanted.push(lidar_topic(n));
-        }
-        if has(&odom_topic(n)) {
-            wanted.push(odom_topic(n));
-        }
-    }
-    if has(topics::GROUND_TRUTH) {
-        wanted.push(topics::GROUND_TRUTH.to_string());
-    }
-    let distance = |t: u64| t.abs_diff(stamp_ns);
-    let mut nearest: BTreeMap<String, RawMessage> = BTreeMap::new();
-    let mut odometry: BTreeMap<String, Vec<(i64, Isometry3<f64>)>> = BTreeMap::new();
-    let read = ReadOptions::new()
-        .topics(wanted.iter().cloned())
-        .start_ns(stamp_ns.saturating_sub(WINDOW_NS))
-        .end_ns(stamp_ns.saturating_add(WINDOW_NS + 1));
-    for raw in bag.read(&read)? {
-        let raw = raw?;
-        if topics::agent_of(&raw.topic, topics::ODOMETRY).is_some() {
-            let odom: Odometry = decode(&raw, path)?;
-            odometry.entry(raw.topic.to_string()).or_default().push((
-                odom.header.stamp.as_nanos(),
-                iso_of_pose(&odom.pose.pose).with_context(|| {
-                    format!(
-                        "{}: {} at {} ns: a non-finite pose or a zero quaternion",
-                        path.display(),
-                        raw.topic,
-                        odom.header.stamp.as_nanos()
-                    )
-                })?,
-            ));
-            continue;
-        }
-        let closer = nearest
-            .get(raw.topic.as_ref())
-            .is_none_or(|best| distance(raw.log_time_ns) < distance(best.log_time_ns));
-        if closer {
-            nearest.insert(raw.topic.to_string(), raw);
-        }
-    }
-    for list in odometry.values_mut() {
-        list.sort_by_key(|(t, _)| *t);
-    }
-
-    // Static transforms: (parent, child) -> parent_from_child.
-    let mut statics: BTreeMap<(String, String), Isometry3<f64>> = BTreeMap::new();
-    if has(topics::TF_STATIC) {
-        for m in bag.messages::<TFMessage>(topics::TF_STATIC)? {
-            for t in m?.msg.transforms {
-                let iso = iso_of_transform(&t.transform).with_context(|| {
-                    format!(
-                        "{}: /tf_static {} -> {}: a non-finite transform or a zero quaternion",
-                        path.display(),
-                        t.header.frame_id,
-                        t.child_frame_id
-                    )
-                })?;
-                statics.insert((t.header.frame_id, t.child_frame_id), iso);
-            }
-        }
-    }
-
-    let mut map: Option<VectorMap> = None;
-    if has(topics::MAP) {
-        for m in bag.messages::<VectorMap>(topics::MAP)? {
-            let m = m?;
-            if map.is_none() || m.log_time_ns <= stamp_ns {
-                map = Some(m.msg);
-            }
-        }
-    }
-
-    let ground_truth = match nearest.remove(topics::GROUND_TRUTH) {
-        Some(raw) => Some(decode::<GroundTruth>(&raw, path)?),
+    let window = (
+        stamp_ns.saturating_sub(WINDOW_NS),
+        stamp_ns.saturating_add(WINDOW_NS + 1),
+    );
+    let statics = read::static_transforms(bag)?;
+    let map = read::vector_map(bag, Some(stamp_ns))?;
+    let ground_truth = match read::nearest(bag, topics::GROUND_TRUTH, stamp_ns, WINDOW_NS)? {
+        Some(raw) => Some(read::decode::<GroundTruth>(path, &raw)?),
         None => {
-            if has(topics::GROUND_TRUTH) {
+            if bag.topic(topics::GROUND_TRUTH).is_some() {
                 tracing::warn!(
                     "{}: no ground truth within 1 s of the instant",
                     path.display()
@@ -352,11 +230,8 @@ pub fn load_snapshot(
     let mut agents = Vec::with_capacity(cloud_agents.len());
     let mut clouds = 0usize;
     for (index, name) in cloud_agents.iter().enumerate() {
-        let odom = odometry
-            .get(&odom_topic(name))
-            .map(Vec::as_slice)
-            .unwrap_or_default();
-        let pose = pose_at(odom, stamp_i64);
+        let odom = read::odometry(bag, &odometry_topic(name), Some(window))?;
+        let pose = read::pose_in(&odom, stamp_i64);
         let mut view = AgentView {
             name: name.clone(),
             kind: kind_of(name),
@@ -365,16 +240,24 @@ pub fn load_snapshot(
             cloud_stamp_ns: None,
             points_in_map: Vec::new(),
         };
-        if let Some(raw) = nearest.remove(&lidar_topic(name)) {
-            let cloud: PointCloud2 = decode(&raw, path)?;
-            let cloud_stamp = cloud.header.stamp.as_nanos();
-            let frame = cloud.header.frame_id.clone();
+        let raw = if wants_cloud(name) {
+            read::nearest(bag, &lidar_topic(name), stamp_ns, WINDOW_NS)?
+        } else {
+            None
+        };
+        if let Some(raw) = raw {
+            let (header, points) = read::cloud(path, &raw)?;
+            let cloud_stamp = header.stamp.as_nanos();
+            let frame = header.frame_id;
             let map_from_cloud = if frame == "map" {
                 Some(Isometry3::identity())
             } else {
                 let base = format!("{name}/base_link");
                 let base_from_cloud = match statics.get(&(base.clone(), frame.clone())) {
-                    Some(t) => *t,
+                    Some(Some(t)) => *t,
+                    Some(None) => {
+                        return Err(read::bad_static_transform(path, &base, &frame).into())
+                    }
                     None => {
                         if frame != base {
                             tracing::warn!(
@@ -385,19 +268,11 @@ pub fn load_snapshot(
                         Isometry3::identity()
                     }
                 };
-                pose_at(odom, cloud_stamp).map(|map_from_base| map_from_base * base_from_cloud)
+                read::pose_in(&odom, cloud_stamp)
+                    .map(|map_from_base| map_from_base * base_from_cloud)
             };
             match map_from_cloud {
                 Some(map_from_cloud) => {
-                    let points =
-                        read_points(&cloud, &PointReadOptions::default()).with_context(|| {
-                            format!(
-                                "{}: cannot read the cloud on {} at {} ns",
-                                path.display(),
-                                raw.topic,
-                                raw.log_time_ns
-                            )
-                        })?;
                     let m = map_from_cloud.cast::<f32>();
                     view.points_in_map = points
                         .xyz_m
@@ -570,17 +445,6 @@ mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
 
     use super::*;
-
-    #[test]
-    fn pose_interpolates_between_odometry() {
-        let a = Isometry3::translation(0.0, 0.0, 0.0);
-        let b = Isometry3::translation(10.0, 0.0, 0.0);
-        let odom = [(0, a), (100, b)];
-        assert!((pose_at(&odom, 50).unwrap().translation.x - 5.0).abs() < 1e-9);
-        assert_eq!(pose_at(&odom, -5).unwrap().translation.x, 0.0);
-        assert_eq!(pose_at(&odom, 500).unwrap().translation.x, 10.0);
-        assert!(pose_at(&[], 0).is_none());
-    }
 
     #[test]
     fn stamp_resolution_checks_bounds() {
