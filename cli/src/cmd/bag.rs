@@ -172,41 +172,17 @@ fn seconds(ns: u64) -> String {
 
 /// `2023-11-14T22:13:20.100000000Z`.
 pub fn iso8601_utc(ns: u64) -> String {
-    let secs = ns / 1_000_000_000;
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{:09}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60,
-        ns % 1_000_000_000
+    let (secs, nanos) = (ns / 1_000_000_000, (ns % 1_000_000_000) as u32);
+    // Every u64 of nanoseconds (up to the year 2554) is within chrono's range.
+    chrono::DateTime::from_timestamp(secs as i64, nanos).map_or_else(
+        || format!("{ns} ns"),
+        |t| t.to_rfc3339_opts(chrono::SecondsFormat::Nanos, true),
     )
 }
 
+/// `512 B`, `1.5 KiB`, `3.0 GiB` (binary units, one decimal).
 fn human_size(bytes: u64) -> String {
-    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
-    let mut value = bytes as f64;
-    let mut unit = 0;
-    while value >= 1024.0 && unit + 1 < UNITS.len() {
-        value /= 1024.0;
-        unit += 1;
-    }
-    if unit == 0 {
-        format!("{bytes} B")
-    } else {
-        format!("{value:.1} {}", UNITS[unit])
-    }
+    bytesize::ByteSize(bytes).display().iec().to_string()
 }
 
 fn shorten(text: &str, max_chars: usize) -> String {

@@ -191,6 +191,7 @@ pub(crate) fn split_cmdline(chars: &[(char, bool)]) -> Result<Vec<String>, Strin
 }
 
 /// Quotes `s` for a POSIX shell when it needs it (for printing command lines).
+// Ours: shlex 1.3's try_quote gives '__ns:=/cav1' (it quotes = and ,) and "it's"; our tests assert __ns:=/cav1 and 'it'\''s'.
 pub(crate) fn shell_quote(s: &str) -> String {
     let safe = !s.is_empty()
         && s.chars()
