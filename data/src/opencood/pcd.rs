@@ -1,3 +1,4 @@
+// Ours, not pcd-rs 0.13: it lacks headers without VERSION, HEIGHT or POINTS and lower-case TYPE letters (we read them) and never refuses POINTS != WIDTH x HEIGHT; it does read binary_compressed, which we reject.
 //! Point-cloud files of the dataset layout: PCD (PCL's format, v0.7) and `.bin`
 //! (float32 x, y, z, intensity records, V2X-Real's `load_lidar_bin`).
 //!
