@@ -270,6 +270,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    use v2xpnp_sim::rng::{unit_f64, SplitMix64};
 
     const EPS: f64 = 1e-12;
 
@@ -277,19 +278,14 @@ mod tests {
         (a - b).abs() <= tol
     }
 
-    /// SplitMix64: a tiny seeded generator, so the random tests need no extra crate.
-    struct Rng(u64);
+    /// The sim's SplitMix64 from a seed, for the random tests.
+    struct Rng(SplitMix64);
     impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
+        fn new(seed: u64) -> Self {
+            Self(SplitMix64::new(seed))
         }
         fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-            let u = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-            lo + (hi - lo) * u
+            lo + (hi - lo) * unit_f64(self.0.next_u64())
         }
         /// Two boxes near each other, so that most pairs overlap.
         fn box_pair(&mut self) -> (Box2, Box2) {
@@ -529,7 +525,7 @@ mod tests {
         // 300 seeded pairs, 500 x 500 midpoint grid. The grid's IoU error is of
         // order (perimeter x cell) / area; the largest seen is 3e-4, the
         // tolerance 2e-3.
-        let mut rng = Rng(0x5EED_0001);
+        let mut rng = Rng::new(0x5EED_0001);
         let mut overlapping = 0;
         for k in 0..300 {
             let (a, b) = rng.box_pair();
@@ -550,7 +546,7 @@ mod tests {
     #[test]
     fn random_boxes_match_vertex_enumeration() {
         // 5000 seeded pairs against an exact, differently built polygon.
-        let mut rng = Rng(0x5EED_0002);
+        let mut rng = Rng::new(0x5EED_0002);
         for k in 0..5000 {
             let (a, b) = rng.box_pair();
             let exact = iou(&a, &b);

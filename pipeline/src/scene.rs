@@ -5,6 +5,7 @@ use v2xpnp_data::{AgentMeta, GtObject, ScenarioBag, Sweep};
 use v2xpnp_models::config::GridConfig;
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_msgs::v2xpnp_msgs::VectorMap;
+use v2xpnp_sim::rng::{unit_f64, SplitMix64, GOLDEN_GAMMA};
 use v2xpnp_vocab::{points_to_model, wrap_angle, AgentType, CollaborationMode, Pose2};
 
 /// Simulator classes merged into the one `vehicle` class the shipped models detect:
@@ -185,27 +186,24 @@ pub fn participants(mode: CollaborationMode, bag: &ScenarioBag) -> Option<(usize
 }
 
 /// A small deterministic generator (SplitMix64) for augmentation and shuffling.
+// Ours (SplitMix64 from a seed, not the sim's xoshiro): the shuffles and augmentations of every committed training run are this stream.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
     /// Seeded.
     pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x9e37_79b9_7f4a_7c15)
+        Self(SplitMix64::new(seed ^ GOLDEN_GAMMA))
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in `[0, 1)`.
     pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        unit_f64(self.next_u64())
     }
 
     /// Uniform in `[lo, hi)`.
@@ -301,5 +299,14 @@ mod tests {
         let mut sorted = v.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..10).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn the_generator_keeps_its_stream() {
+        // The values of the stream before it went through v2xpnp_sim::rng.
+        let mut r = Rng::new(3);
+        assert_eq!(r.next_u64(), 0xbeeb_8da1_658e_ec67);
+        assert_eq!(r.next_u64(), 0xf893_a2ee_fb32_555e);
+        assert_eq!(r.next_u64(), 0x71c1_8690_ee42_c90b);
     }
 }

@@ -60,7 +60,7 @@ mod lidar;
 mod map;
 mod objects;
 mod occlusion;
-mod rng;
+pub mod rng;
 mod scenario;
 mod terrain;
 mod traffic;

@@ -3,12 +3,17 @@
 //! `mix64` is the SplitMix64 finalizer; it hashes keys such as (seed, agent, frame,
 //! ray) into independent counter-based streams, so results never depend on the order
 //! in which threads run. [`Rng`] is xoshiro256++ seeded from such a key, for the
-//! sequential parts (world building, traffic).
+//! sequential parts (world building, traffic). [`SplitMix64`] is the plain SplitMix64
+//! stream, for other crates' seeded shuffles and tests (one copy of the mixer).
 
-/// SplitMix64: a bijective 64-bit mixer with good avalanche.
+/// SplitMix64's increment (the golden ratio's 64 fraction bits).
+pub const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64: a bijective 64-bit mixer with good avalanche (one step of the
+/// [`SplitMix64`] stream from state `x`).
 #[inline]
-pub(crate) const fn mix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+pub const fn mix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(GOLDEN_GAMMA);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -25,7 +30,7 @@ pub(crate) fn key(parts: &[u64]) -> u64 {
 
 /// Uniform in [0, 1) from the top 53 bits of a hash.
 #[inline]
-pub(crate) fn unit_f64(h: u64) -> f64 {
+pub fn unit_f64(h: u64) -> f64 {
     (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
@@ -39,7 +44,27 @@ pub(crate) mod tag {
     pub const LIDAR: u64 = 7;
 }
 
+/// The SplitMix64 generator: `mix64` of a state advancing by [`GOLDEN_GAMMA`].
+#[derive(Clone, Debug)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// The stream from `state`.
+    pub const fn new(state: u64) -> Self {
+        Self(state)
+    }
+
+    /// The next 64 random bits.
+    #[inline]
+    pub fn next_u64(&mut self) -> u64 {
+        let x = self.0;
+        self.0 = x.wrapping_add(GOLDEN_GAMMA);
+        mix64(x)
+    }
+}
+
 /// xoshiro256++ generator.
+// Ours, bit for bit: the seed -> scene mapping of every committed bag and result is this stream.
 #[derive(Clone, Debug)]
 pub(crate) struct Rng {
     s: [u64; 4],
@@ -51,7 +76,7 @@ impl Rng {
         let mut x = key(parts);
         let mut s = [0u64; 4];
         for v in &mut s {
-            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            x = x.wrapping_add(GOLDEN_GAMMA);
             *v = mix64(x);
         }
         if s == [0; 4] {
@@ -139,6 +164,15 @@ mod tests {
         let xc: Vec<u64> = (0..8).map(|_| c.next_u64()).collect();
         assert_eq!(xa, xb);
         assert_ne!(xa, xc);
+    }
+
+    #[test]
+    fn splitmix64_is_the_reference_stream() {
+        // Vigna's splitmix64.c from state 0.
+        let mut r = SplitMix64::new(0);
+        assert_eq!(r.next_u64(), 0xE220_A839_7B1D_CDAF);
+        assert_eq!(r.next_u64(), 0x6E78_9E6A_A1B9_65F4);
+        assert_eq!(r.next_u64(), 0x06C4_5D18_8009_454F);
     }
 
     #[test]
