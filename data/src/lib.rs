@@ -34,6 +34,7 @@ use nalgebra::Isometry3;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_ros::topics;
 use v2xpnp_rosbag::BagReader;
+use v2xpnp_vocab::AgentType;
 
 /// Errors reading samples.
 #[derive(Debug, thiserror::Error)]
@@ -73,8 +74,8 @@ pub struct AgentMeta {
     pub name: String,
     /// V2X-Real id: >= 0 CAV, < 0 RSU.
     pub index: i32,
-    /// Whether it is a roadside unit.
-    pub is_rsu: bool,
+    /// CAV or roadside unit.
+    pub kind: AgentType,
 }
 
 /// One sweep of one agent.
@@ -203,16 +204,19 @@ impl ScenarioBag {
             // Fall back to the cloud topics: /<agent>/lidar/points.
             for t in reader.topics() {
                 if let Some(name) = topics::agent_of(&t.name, topics::LIDAR_POINTS) {
-                    let is_rsu = name.starts_with("rsu");
-                    let index = if is_rsu {
-                        -1 - agents.len() as i32
+                    let kind = if name.starts_with("rsu") {
+                        AgentType::Rsu
                     } else {
-                        agents.len() as i32
+                        AgentType::Cav
+                    };
+                    let index = match kind {
+                        AgentType::Rsu => -1 - agents.len() as i32,
+                        AgentType::Cav => agents.len() as i32,
                     };
                     agents.push(AgentMeta {
                         name: name.to_string(),
                         index,
-                        is_rsu,
+                        kind,
                     });
                 }
             }
@@ -440,7 +444,10 @@ mod tests {
         let scenario = ScenarioBag::open(&bag).unwrap();
         assert_eq!(scenario.agents.len(), 4);
         assert_eq!(scenario.agents[scenario.ego].name, "cav1");
-        assert!(scenario.agents.iter().any(|a| a.is_rsu && a.index < 0));
+        assert!(scenario
+            .agents
+            .iter()
+            .any(|a| a.kind == AgentType::Rsu && a.index < 0));
         assert!(scenario
             .map
             .as_ref()

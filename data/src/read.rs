@@ -17,7 +17,7 @@ use v2xpnp_msgs::{cdr, RosMessage};
 use v2xpnp_ros::topics;
 use v2xpnp_rosbag::{BagError, BagReader, RawMessage, ReadOptions};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform};
-use v2xpnp_vocab::{pose_at, PoseLookup};
+use v2xpnp_vocab::{pose_at, AgentType, PoseLookup};
 
 use crate::{AgentMeta, DataError, Result};
 
@@ -42,12 +42,12 @@ pub fn parse_agents(entry: &str) -> Vec<AgentMeta> {
             let mut parts = a.split(':');
             let name = parts.next()?.to_string();
             let index: i32 = parts.next()?.parse().ok()?;
-            let is_rsu = parts.next().map_or(index < 0, |k| k == "rsu");
-            Some(AgentMeta {
-                name,
-                index,
-                is_rsu,
-            })
+            let kind = match parts.next() {
+                Some("rsu") => AgentType::Rsu,
+                Some(_) => AgentType::Cav,
+                None => AgentType::of_index(i64::from(index)),
+            };
+            Some(AgentMeta { name, index, kind })
         })
         .collect()
 }
@@ -210,13 +210,17 @@ mod tests {
     #[test]
     fn agents_entry_parses() {
         let agents = parse_agents("cav1:1:cav,rsu1:-1:rsu,x,cav2:2");
-        let names: Vec<(&str, i32, bool)> = agents
+        let names: Vec<(&str, i32, AgentType)> = agents
             .iter()
-            .map(|a| (a.name.as_str(), a.index, a.is_rsu))
+            .map(|a| (a.name.as_str(), a.index, a.kind))
             .collect();
         assert_eq!(
             names,
-            [("cav1", 1, false), ("rsu1", -1, true), ("cav2", 2, false)]
+            [
+                ("cav1", 1, AgentType::Cav),
+                ("rsu1", -1, AgentType::Rsu),
+                ("cav2", 2, AgentType::Cav)
+            ]
         );
     }
 }

@@ -8,7 +8,7 @@ use anyhow::Context as _;
 
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_pipeline::scene::{participants, ModelSweep};
-use v2xpnp_vocab::CollaborationMode;
+use v2xpnp_vocab::{AgentType, CollaborationMode};
 
 fn inside(p: [f64; 3], o: &v2xpnp_data::GtObject) -> bool {
     let (s, c) = o.yaw_rad.sin_cos();
@@ -76,7 +76,7 @@ fn main() -> anyhow::Result<()> {
         }
         println!(
             "{name} rsu={} pose ({:.1},{:.1},{:.2},{:.2}) pts {} z p1 {:.2} p50 {:.2} p99 {:.2}; in boxes {total} (via ego {total_ego}); seen {seen} with points {seen_with_pts}",
-            bag.agents[a].is_rsu, s.pose.x, s.pose.y, s.pose.z, s.pose.yaw, s.xyz_m.len(), pct(0.01), pct(0.5), pct(0.99)
+            bag.agents[a].kind == AgentType::Rsu, s.pose.x, s.pose.y, s.pose.z, s.pose.yaw, s.xyz_m.len(), pct(0.01), pct(0.5), pct(0.99)
         );
     }
     println!("{} objects", objects.len());

@@ -17,18 +17,9 @@ pub fn is_vehicle(class: u8) -> bool {
     VEHICLE_CLASSES.contains(&class)
 }
 
-/// An agent's type.
-pub fn agent_kind(a: &AgentMeta) -> AgentType {
-    if a.is_rsu {
-        AgentType::Rsu
-    } else {
-        AgentType::Cav
-    }
-}
-
 /// An agent's type code.
 pub fn agent_type(a: &AgentMeta) -> u8 {
-    agent_kind(a).code()
+    a.kind.code()
 }
 
 /// One sweep in its agent's model frame.
@@ -174,14 +165,11 @@ pub fn grid_truth(
 /// applies). `None` when the bag has no agent of the ego's type.
 pub fn participants(mode: CollaborationMode, bag: &ScenarioBag) -> Option<(usize, Vec<usize>)> {
     let ego = match mode.ego_type() {
-        AgentType::Cav if !bag.agents[bag.ego].is_rsu => bag.ego,
-        AgentType::Cav => bag.agents.iter().position(|a| !a.is_rsu)?,
-        AgentType::Rsu => bag.agents.iter().position(|a| a.is_rsu)?,
+        AgentType::Cav if bag.agents[bag.ego].kind == AgentType::Cav => bag.ego,
+        ego_type => bag.agents.iter().position(|a| a.kind == ego_type)?,
     };
     let mut list = vec![ego];
-    list.extend(
-        (0..bag.agents.len()).filter(|&i| i != ego && mode.accepts(agent_kind(&bag.agents[i]))),
-    );
+    list.extend((0..bag.agents.len()).filter(|&i| i != ego && mode.accepts(bag.agents[i].kind)));
     Some((ego, list))
 }
 

@@ -18,7 +18,6 @@ use anyhow::{bail, Context, Result};
 use v2xpnp_data::{AgentMeta, GtObject, Sweep};
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_sim::{Preset, Scenario, ScenarioConfig, FRAME_RATE_HZ};
-use v2xpnp_vocab::AgentType;
 
 use crate::protocol::TRAIN_STREAM_SEEDS;
 use crate::scene::{ModelSweep, Rng};
@@ -212,7 +211,7 @@ impl SimStream {
             .map(|a| AgentMeta {
                 name: a.name.clone(),
                 index: a.id,
-                is_rsu: a.kind == AgentType::Rsu,
+                kind: a.kind,
             })
             .collect();
         Ok(StepScenario {

@@ -46,7 +46,7 @@ use v2xpnp_models::runtime::HistoryLayout;
 use v2xpnp_models::targets::{assign, Targets};
 use v2xpnp_models::voxel::{PillarTensors, Voxelizer};
 use v2xpnp_models::ModelConfig;
-use v2xpnp_vocab::Pose2;
+use v2xpnp_vocab::{AgentType, Pose2};
 
 use crate::scene::{
     agent_type, grid_truth, map_polylines, polylines_in, GridTruth, ModelSweep, Rng,
@@ -685,10 +685,10 @@ fn spawn_fuse_loader(
                 let filter = rng.below(4);
                 let mut agents = vec![ego];
                 for a in (0..n).filter(|&a| a != ego) {
-                    let is_rsu = bag.agents[a].is_rsu;
+                    let kind = bag.agents[a].kind;
                     let allowed = match filter {
-                        1 => !is_rsu,
-                        2 => is_rsu,
+                        1 => kind == AgentType::Cav,
+                        2 => kind == AgentType::Rsu,
                         _ => true,
                     };
                     let Some(p) = poses.get(&(b, a, t)) else {

@@ -183,8 +183,7 @@ pub fn load_snapshot(
     };
     cloud_agents.sort_by(|a, b| rank(a).cmp(&rank(b)).then(a.cmp(b)));
     let kind_of = |n: &str| match declared.iter().find(|d| d.name == n) {
-        Some(d) if d.is_rsu => AgentType::Rsu,
-        Some(_) => AgentType::Cav,
+        Some(d) => d.kind,
         None => AgentType::guess(n, None),
     };
 
