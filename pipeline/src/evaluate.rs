@@ -617,19 +617,24 @@ pub struct Evaluation {
 
 impl Evaluation {
     /// A Markdown table of the scores' calibration: expected calibration error at IoU
-    /// 0.5 and duplicate detections per 100 ground-truth objects.
+    /// 0.5, duplicate detections per 100 ground-truth objects and the Platt scaling
+    /// that would calibrate the scores (`post.score_calibration`).
     pub fn calibration_table(&self) -> String {
         let mut out = String::from(
-            "| Mode | Method | detections | ECE | duplicates per 100 objects |\n|---|---|---:|---:|---:|\n",
+            "| Mode | Method | detections | ECE | duplicates per 100 objects | Platt scale, shift |\n|---|---|---:|---:|---:|---:|\n",
         );
         for (mode, method, c) in &self.calibration {
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {:.1} |\n",
+                "| {} | {} | {} | {} | {:.1} | {} |\n",
                 mode.label(),
                 method,
                 c.detections,
                 c.ece.map_or("-".to_string(), |e| format!("{e:.3}")),
-                100.0 * c.duplicates as f64 / c.ground_truth.max(1) as f64
+                100.0 * c.duplicates as f64 / c.ground_truth.max(1) as f64,
+                c.platt.map_or("-".to_string(), |p| format!(
+                    "{:.3}, {:.3}",
+                    p.scale, p.shift
+                ))
             ));
         }
         out
