@@ -5,9 +5,12 @@ use std::collections::{BTreeMap, BTreeSet, BinaryHeap, HashMap};
 use std::fs::File;
 use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use mcap::records::{op, Record};
+use mcap::sans_io::indexed_reader::ReadOrder;
+use mcap::sans_io::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
 use memmap2::Mmap;
 use serde::Serialize;
 use v2xpnp_msgs::{cdr, RosMessage};
@@ -233,7 +236,8 @@ enum BlockKind {
     Message,
 }
 
-/// Something that holds messages: a chunk or a lone message record.
+/// Something that holds messages, for the files we merge ourselves: a chunk or a lone
+/// message record.
 #[derive(Debug, Clone)]
 struct Block {
     kind: BlockKind,
@@ -242,9 +246,32 @@ struct Block {
     end_ns: u64,
     /// Channels with messages in it, where known.
     channels: Option<BTreeSet<u16>>,
-    /// Message index records (channel, file offset), where present.
-    message_indexes: BTreeMap<u16, u64>,
     compression: String,
+}
+
+/// How a file is read. Blocks are sorted by (start_ns, offset).
+#[derive(Debug)]
+enum Layout {
+    /// A summary with chunk indexes, every chunk uncompressed: reads go through mcap's
+    /// `IndexedReader`. Per chunk index, whether its CRC was found good by a read
+    /// (the file does not change while open, so once is enough).
+    Indexed(Box<mcap::Summary>, Vec<AtomicBool>),
+    /// A summary with chunk indexes, some chunks compressed: ours, as `IndexedReader`
+    /// skips chunk CRCs and checking them first decompresses each chunk twice (reads
+    /// 1.5-2x slower than ours on zstd and lz4 bags, BENCHMARKS.md).
+    Chunked(Box<mcap::Summary>, Vec<Block>),
+    /// No usable summary: `IndexedReader` needs one, so we merge the blocks our scan
+    /// found.
+    Scanned(Vec<Block>),
+}
+
+impl Layout {
+    fn summary(&self) -> Option<&mcap::Summary> {
+        match self {
+            Layout::Indexed(summary, _) | Layout::Chunked(summary, _) => Some(summary),
+            Layout::Scanned(_) => None,
+        }
+    }
 }
 
 #[derive(Debug)]
@@ -254,9 +281,7 @@ struct McapFile {
     profile: String,
     library: String,
     channels: BTreeMap<u16, ChannelMeta>,
-    /// Sorted by (start_ns, offset).
-    blocks: Vec<Block>,
-    indexed: bool,
+    layout: Layout,
     /// Known after a linear scan; computed on demand otherwise.
     scanned_stats: Option<BTreeMap<u16, ChannelStats>>,
     bounds: Option<(u64, u64)>,
@@ -269,8 +294,10 @@ struct McapFile {
 /// Files are memory-mapped, never read whole. With a summary section (what rosbag2,
 /// rosbags and [`crate::BagWriter`] write) only the summary is parsed at open;
 /// without one, the file is scanned once. Reads decompress only the chunks whose
-/// time range and channels match, and yield messages in log-time order across
-/// chunks and files, overlapping or not.
+/// time range and channels match, check their CRCs, and yield messages in log-time
+/// order across chunks and files, overlapping or not. Files with a summary and
+/// uncompressed chunks (what `v2xpnp simulate` writes) are read through mcap's
+/// `IndexedReader`; the others through our own merge of their chunks.
 ///
 /// The maps assume the files do not change while open (as any mmap reader does).
 #[derive(Debug)]
@@ -441,17 +468,11 @@ impl BagReader {
                     per_topic.entry(&channel.topic).or_default().merge(s);
                 }
             }
-            let file_compression: BTreeSet<String> = file
-                .blocks
-                .iter()
-                .filter(|b| matches!(b.kind, BlockKind::Chunk))
-                .map(|b| {
-                    if b.compression.is_empty() {
-                        "none".into()
-                    } else {
-                        b.compression.clone()
-                    }
-                })
+            let chunk_compressions = file.chunk_compressions();
+            let chunk_count = chunk_compressions.len() as u64;
+            let file_compression: BTreeSet<String> = chunk_compressions
+                .into_iter()
+                .map(|c| if c.is_empty() { "none" } else { c }.to_string())
                 .collect();
             compression.extend(file_compression.iter().cloned());
             files.push(FileInfo {
@@ -460,13 +481,9 @@ impl BagReader {
                 profile: file.profile.clone(),
                 library: file.library.clone(),
                 message_count: file.channels.values().map(|c| c.count).sum(),
-                chunk_count: file
-                    .blocks
-                    .iter()
-                    .filter(|b| matches!(b.kind, BlockKind::Chunk))
-                    .count() as u64,
+                chunk_count,
                 compression: file_compression.into_iter().collect(),
-                indexed: file.indexed,
+                indexed: file.layout.summary().is_some(),
             });
         }
         let topics = self
@@ -498,9 +515,11 @@ impl BagReader {
         })
     }
 
-    /// Streams the messages `options` selects, in log-time order (ties in file
-    /// order). Fails up front for an unknown topic or a selected topic that is not
-    /// ROS 2 CDR; decoding errors come from the iterator, which then ends.
+    /// Streams the messages `options` selects, in log-time order (ties in file order,
+    /// except between chunks that overlap in time; across the files of a folder in the
+    /// order `metadata.yaml` lists them). Fails up front for an unknown topic or a
+    /// selected topic that is not ROS 2 CDR; decoding errors come from the iterator,
+    /// which then ends.
     pub fn read(&self, options: &ReadOptions) -> Result<Messages<'_>> {
         if let Some(topics) = &options.topics {
             for topic in topics {
@@ -530,31 +549,26 @@ impl BagReader {
             }
             allowed.push(ids);
         }
-        let start_ns = options.start_ns.unwrap_or(0);
-        let end_ns = options.end_ns.unwrap_or(u64::MAX);
-        let mut blocks = Vec::new();
-        for (f, file) in self.files.iter().enumerate() {
-            for (b, block) in file.blocks.iter().enumerate() {
-                let in_time = block.end_ns >= start_ns && block.start_ns < end_ns;
-                let has_channel = block
-                    .channels
-                    .as_ref()
-                    .is_none_or(|c| c.iter().any(|id| allowed[f].contains(id)));
-                if in_time && has_channel {
-                    blocks.push((block.start_ns, f, b));
+        let window = Window {
+            start_ns: options.start_ns,
+            end_ns: options.end_ns,
+        };
+        let mut sources = Vec::new();
+        // An empty or crossed range, or a file without the topics: nothing to read there.
+        if !window.is_empty() {
+            for (file, allowed) in self.files.iter().zip(allowed) {
+                if !allowed.is_empty() {
+                    sources.push(file.source(allowed, options.topics.as_ref(), window)?);
                 }
             }
         }
-        blocks.sort_unstable();
         Ok(Messages {
             bag: self,
-            allowed,
-            start_ns,
-            end_ns,
-            blocks,
-            next_block: 0,
+            heads: Vec::new(),
             heap: BinaryHeap::new(),
-            next_seq: 0,
+            started: false,
+            pending_error: None,
+            sources,
             done: false,
         })
     }
@@ -785,18 +799,16 @@ impl McapFile {
             profile: header.profile,
             library: header.library,
             channels: BTreeMap::new(),
-            blocks: Vec::new(),
-            indexed: false,
+            layout: Layout::Scanned(Vec::new()),
             scanned_stats: None,
             bounds: None,
             metadata: Vec::new(),
         };
         let usable = summary.filter(|s| !s.chunk_indexes.is_empty() && !s.channels.is_empty());
         match usable {
-            Some(summary) => file.load_summary(&summary)?,
+            Some(summary) => file.load_summary(Box::new(summary))?,
             None => file.scan()?,
         }
-        file.blocks.sort_by_key(|b| (b.start_ns, b.offset));
         Ok(file)
     }
 
@@ -808,8 +820,7 @@ impl McapFile {
         }
     }
 
-    fn load_summary(&mut self, summary: &mcap::Summary) -> Result<()> {
-        self.indexed = true;
+    fn load_summary(&mut self, summary: Box<mcap::Summary>) -> Result<()> {
         for (&id, channel) in &summary.channels {
             let (type_name, schema_encoding) = match &channel.schema {
                 Some(s) => (s.name.clone(), s.encoding.clone()),
@@ -828,19 +839,41 @@ impl McapFile {
                 },
             );
         }
-        for index in &summary.chunk_indexes {
-            self.blocks.push(Block {
-                kind: BlockKind::Chunk,
-                offset: index.chunk_start_offset,
-                start_ns: index.message_start_time,
-                end_ns: index.message_end_time,
-                channels: (!index.message_index_offsets.is_empty())
-                    .then(|| index.message_index_offsets.keys().copied().collect()),
-                message_indexes: index.message_index_offsets.clone(),
-                compression: index.compression.clone(),
+        for index in &summary.metadata_indexes {
+            let record = mcap::read::metadata(&self.map, index)
+                .map_err(self.mcap_error("read a metadata record"))?;
+            self.metadata.push(MetadataRecord {
+                name: record.name,
+                entries: record.metadata,
             });
         }
-        match &summary.stats {
+        let stats = summary.stats.clone();
+        self.layout = if summary
+            .chunk_indexes
+            .iter()
+            .all(|c| c.compression.is_empty())
+        {
+            let checked = summary.chunk_indexes.iter().map(|_| AtomicBool::new(false));
+            let checked = checked.collect();
+            Layout::Indexed(summary, checked)
+        } else {
+            let mut blocks: Vec<Block> = summary
+                .chunk_indexes
+                .iter()
+                .map(|index| Block {
+                    kind: BlockKind::Chunk,
+                    offset: index.chunk_start_offset,
+                    start_ns: index.message_start_time,
+                    end_ns: index.message_end_time,
+                    channels: (!index.message_index_offsets.is_empty())
+                        .then(|| index.message_index_offsets.keys().copied().collect()),
+                    compression: index.compression.clone(),
+                })
+                .collect();
+            blocks.sort_by_key(|b| (b.start_ns, b.offset));
+            Layout::Chunked(summary, blocks)
+        };
+        match stats {
             Some(stats) => {
                 for (id, count) in &stats.channel_message_counts {
                     if let Some(c) = self.channels.get_mut(id) {
@@ -855,14 +888,6 @@ impl McapFile {
                 self.apply_stats(&stats);
                 self.scanned_stats = Some(stats);
             }
-        }
-        for index in &summary.metadata_indexes {
-            let record = mcap::read::metadata(&self.map, index)
-                .map_err(self.mcap_error("read a metadata record"))?;
-            self.metadata.push(MetadataRecord {
-                name: record.name,
-                entries: record.metadata,
-            });
         }
         Ok(())
     }
@@ -923,7 +948,6 @@ impl McapFile {
                             start_ns: header.log_time,
                             end_ns: header.log_time,
                             channels: Some(BTreeSet::from([header.channel_id])),
-                            message_indexes: BTreeMap::new(),
                             compression: String::new(),
                         });
                     }
@@ -958,7 +982,6 @@ impl McapFile {
                         start_ns,
                         end_ns,
                         channels: Some(channels),
-                        message_indexes: BTreeMap::new(),
                         compression,
                     });
                 }
@@ -993,7 +1016,8 @@ impl McapFile {
                 },
             );
         }
-        self.blocks = blocks;
+        blocks.sort_by_key(|b| (b.start_ns, b.offset));
+        self.layout = Layout::Scanned(blocks);
         self.metadata = metadata;
         self.apply_stats(&stats);
         self.scanned_stats = Some(stats);
@@ -1018,45 +1042,156 @@ impl McapFile {
     }
 
     /// Calls `f(channel, log_time)` for every message (of `only` channels, if given):
-    /// from the message indexes, else by decompressing the blocks that have none.
+    /// from the message indexes, else by decompressing the chunks that have none.
     fn for_each_log_time(
         &self,
         only: Option<&BTreeSet<u16>>,
         f: &mut dyn FnMut(u16, u64),
     ) -> Result<()> {
         let wanted = |channel: u16| only.is_none_or(|o| o.contains(&channel));
-        for block in &self.blocks {
-            if let (Some(o), Some(present)) = (only, &block.channels) {
-                if o.is_disjoint(present) {
-                    continue;
-                }
-            }
-            if block.message_indexes.is_empty() {
-                for message in self.load_block(block)? {
-                    if wanted(message.channel_id) {
-                        f(message.channel_id, message.log_time);
+        match &self.layout {
+            Layout::Indexed(summary, _) | Layout::Chunked(summary, _) => {
+                for index in &summary.chunk_indexes {
+                    let offsets = &index.message_index_offsets;
+                    if offsets.is_empty() {
+                        let messages = summary
+                            .stream_chunk(&self.map, index)
+                            .map_err(self.mcap_error("decompress a chunk"))?;
+                        for message in messages {
+                            let message = message.map_err(self.mcap_error("read a chunk"))?;
+                            if wanted(message.channel.id) {
+                                f(message.channel.id, message.log_time);
+                            }
+                        }
+                        continue;
+                    }
+                    // Ours, not mcap's `Summary::read_message_indexes`, which reads every
+                    // channel's index and keys them by the whole channel: 1.6-2.2 ms
+                    // against 0.17 ms for `log_times` of one topic of vc_100_b32.
+                    for (&channel, &offset) in offsets {
+                        if !wanted(channel) {
+                            continue;
+                        }
+                        let index = self.message_index_at(offset)?;
+                        if index.channel_id != channel {
+                            return Err(BagError::Mcap {
+                                path: self.path.clone(),
+                                what: "read a message index",
+                                source: mcap::McapError::BadIndex,
+                            });
+                        }
+                        for entry in &index.records {
+                            f(channel, entry.log_time);
+                        }
                     }
                 }
-                continue;
             }
-            for (&channel, &offset) in &block.message_indexes {
-                if !wanted(channel) {
-                    continue;
-                }
-                let index = self.message_index_at(offset)?;
-                if index.channel_id != channel {
-                    return Err(BagError::Mcap {
-                        path: self.path.clone(),
-                        what: "read a message index",
-                        source: mcap::McapError::BadIndex,
-                    });
-                }
-                for entry in &index.records {
-                    f(channel, entry.log_time);
+            Layout::Scanned(blocks) => {
+                for block in blocks {
+                    let present = block.channels.as_ref();
+                    if only.zip(present).is_some_and(|(o, p)| o.is_disjoint(p)) {
+                        continue;
+                    }
+                    for message in self.load_block(block)? {
+                        if wanted(message.channel_id) {
+                            f(message.channel_id, message.log_time);
+                        }
+                    }
                 }
             }
         }
         Ok(())
+    }
+
+    /// The compression of each chunk (empty for none).
+    fn chunk_compressions(&self) -> Vec<&str> {
+        match &self.layout {
+            Layout::Indexed(summary, _) | Layout::Chunked(summary, _) => summary
+                .chunk_indexes
+                .iter()
+                .map(|c| c.compression.as_str())
+                .collect(),
+            Layout::Scanned(blocks) => blocks
+                .iter()
+                .filter(|b| matches!(b.kind, BlockKind::Chunk))
+                .map(|b| b.compression.as_str())
+                .collect(),
+        }
+    }
+
+    /// The messages of `allowed` channels in `window`, in log-time order: through mcap's
+    /// `IndexedReader`, else from our blocks.
+    fn source<'a>(
+        &'a self,
+        allowed: BTreeSet<u16>,
+        topics: Option<&BTreeSet<String>>,
+        window: Window,
+    ) -> Result<Source<'a>> {
+        match &self.layout {
+            Layout::Indexed(summary, checked) => {
+                let mut options = IndexedReaderOptions::new().with_order(ReadOrder::LogTime);
+                if let Some(topics) = topics {
+                    // Only with topics that have channels here: an empty set would mean all.
+                    options = options.include_topics(topics.iter().cloned());
+                }
+                if let Some(start) = window.start_ns {
+                    options = options.starting_at(start);
+                }
+                if let Some(end) = window.end_ns {
+                    options = options.ending_before(end);
+                }
+                let reader = IndexedReader::new_with_options(summary, options)
+                    .map_err(self.mcap_error("index the chunks"))?;
+                // The chunks the reader will decompress, by its own criteria (the time
+                // range, and with a topic filter the channels of the message indexes),
+                // by the offset of their data, which is what it asks for.
+                let mut chunk_starts = HashMap::new();
+                for (i, c) in summary.chunk_indexes.iter().enumerate() {
+                    let offsets = &c.message_index_offsets;
+                    let selected = window.overlaps(c.message_start_time, c.message_end_time)
+                        && (topics.is_none()
+                            || offsets.is_empty()
+                            || offsets.keys().any(|id| allowed.contains(id)));
+                    if selected {
+                        let data_offset = c
+                            .compressed_data_offset()
+                            .map_err(self.mcap_error("index the chunks"))?;
+                        chunk_starts.insert(data_offset, (c.chunk_start_offset, i));
+                    }
+                }
+                Ok(Source::Indexed(IndexedSource {
+                    file: self,
+                    reader,
+                    allowed,
+                    chunk_starts,
+                    checked,
+                    chunks_opened: 0,
+                }))
+            }
+            Layout::Chunked(_, blocks) | Layout::Scanned(blocks) => {
+                let selected = blocks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, b)| {
+                        window.overlaps(b.start_ns, b.end_ns)
+                            && b.channels
+                                .as_ref()
+                                .is_none_or(|c| c.iter().any(|id| allowed.contains(id)))
+                    })
+                    .map(|(i, _)| i)
+                    .collect();
+                Ok(Source::Blocks(BlockSource {
+                    file: self,
+                    blocks,
+                    selected,
+                    next_block: 0,
+                    allowed,
+                    window,
+                    heap: BinaryHeap::new(),
+                    next_seq: 0,
+                }))
+            }
+        }
     }
 
     fn message_index_at(&self, offset: u64) -> Result<mcap::records::MessageIndex> {
@@ -1071,6 +1206,31 @@ impl McapFile {
             Record::MessageIndex(index) if opcode == op::MESSAGE_INDEX => Ok(index),
             _ => Err(bad()),
         }
+    }
+
+    /// Checks the chunk record at `offset` against its CRC (a CRC of 0 means none),
+    /// decompressing it through mcap's validating `ChunkReader`.
+    fn check_chunk(&self, offset: u64) -> Result<()> {
+        let bad = || self.mcap_error("locate a chunk")(mcap::McapError::BadIndex);
+        let pos = usize::try_from(offset).map_err(|_| bad())?;
+        let (opcode, body, _) = record_at(&self.map, pos).ok_or_else(bad)?;
+        if opcode != op::CHUNK {
+            return Err(bad());
+        }
+        let Record::Chunk { header, data } =
+            mcap::parse_record(opcode, body).map_err(self.mcap_error("parse a chunk"))?
+        else {
+            return Err(bad());
+        };
+        if header.uncompressed_crc == 0 {
+            return Ok(());
+        }
+        let reader = mcap::read::ChunkReader::new(header, &data)
+            .map_err(self.mcap_error("decompress a chunk"))?;
+        for record in reader {
+            record.map_err(self.mcap_error("read a chunk"))?;
+        }
+        Ok(())
     }
 
     /// Decompresses a block into its messages, in file order.
@@ -1145,6 +1305,153 @@ struct LoadedMessage {
     data: Vec<u8>,
 }
 
+/// A log-time range `[start_ns, end_ns)`, either side open.
+#[derive(Debug, Clone, Copy)]
+struct Window {
+    start_ns: Option<u64>,
+    end_ns: Option<u64>,
+}
+
+impl Window {
+    fn contains(&self, log_time: u64) -> bool {
+        self.start_ns.is_none_or(|s| log_time >= s) && self.end_ns.is_none_or(|e| log_time < e)
+    }
+    /// Whether it meets `[first, last]`.
+    fn overlaps(&self, first: u64, last: u64) -> bool {
+        self.start_ns.is_none_or(|s| last >= s) && self.end_ns.is_none_or(|e| first < e)
+    }
+    fn is_empty(&self) -> bool {
+        matches!((self.start_ns, self.end_ns), (Some(s), Some(e)) if e <= s)
+    }
+}
+
+/// The messages of one file, in log-time order (ties in file order, except between
+/// chunks that overlap in time).
+#[derive(Debug)]
+enum Source<'a> {
+    Indexed(IndexedSource<'a>),
+    Blocks(BlockSource<'a>),
+}
+
+impl Source<'_> {
+    fn next(&mut self) -> Option<Result<RawMessage>> {
+        match self {
+            Source::Indexed(s) => s.next(),
+            Source::Blocks(s) => s.next(),
+        }
+    }
+    fn chunks_opened(&self) -> usize {
+        match self {
+            Source::Indexed(s) => s.chunks_opened,
+            Source::Blocks(s) => s.next_block,
+        }
+    }
+    fn chunks_selected(&self) -> usize {
+        match self {
+            Source::Indexed(s) => s.chunk_starts.len(),
+            Source::Blocks(s) => s.selected.len(),
+        }
+    }
+}
+
+/// A file with a summary and uncompressed chunks, read by mcap's `IndexedReader`: it
+/// picks the chunks by time range and channel, loads them and yields their messages in
+/// log-time order (ties in file order where chunks do not overlap in time); we hand it
+/// the chunk bytes straight from the map, after checking their CRC.
+struct IndexedSource<'a> {
+    file: &'a McapFile,
+    reader: IndexedReader,
+    allowed: BTreeSet<u16>,
+    /// Chunk start and index by data offset, of the chunks the reader will ask for.
+    chunk_starts: HashMap<u64, (u64, usize)>,
+    /// Whether each chunk's CRC was found good.
+    checked: &'a [AtomicBool],
+    chunks_opened: usize,
+}
+
+impl std::fmt::Debug for IndexedSource<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IndexedSource")
+            .field("path", &self.file.path)
+            .field("allowed", &self.allowed)
+            .field("chunks_selected", &self.chunk_starts.len())
+            .field("chunks_opened", &self.chunks_opened)
+            .finish_non_exhaustive()
+    }
+}
+
+impl IndexedSource<'_> {
+    fn next(&mut self) -> Option<Result<RawMessage>> {
+        let file = self.file;
+        loop {
+            let event = match self.reader.next_event()? {
+                Ok(event) => event,
+                Err(source) => return Some(Err(file.mcap_error("read a chunk")(source))),
+            };
+            match event {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    // IndexedReader never sees the chunk header, so it cannot check the
+                    // chunk CRC (its docs say so): mcap's ChunkReader checks it first.
+                    let checked = match self.chunk_starts.get(&offset) {
+                        Some(&(_, i)) if self.checked[i].load(Ordering::Relaxed) => Ok(()),
+                        Some(&(start, i)) => file
+                            .check_chunk(start)
+                            .map(|()| self.checked[i].store(true, Ordering::Relaxed)),
+                        None => Err(file.mcap_error("locate a chunk")(mcap::McapError::BadIndex)),
+                    };
+                    if let Err(err) = checked {
+                        return Some(Err(err));
+                    }
+                    let data = usize::try_from(offset)
+                        .ok()
+                        .and_then(|start| file.map.get(start..start.checked_add(length)?));
+                    let Some(data) = data else {
+                        return Some(Err(file.mcap_error("locate a chunk")(
+                            mcap::McapError::BadIndex,
+                        )));
+                    };
+                    if let Err(source) = self.reader.insert_chunk_record_data(offset, data) {
+                        return Some(Err(file.mcap_error("decompress a chunk")(source)));
+                    }
+                    self.chunks_opened += 1;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let Some(channel) = file.channels.get(&header.channel_id) else {
+                        return Some(Err(file.mcap_error("read a chunk")(
+                            mcap::McapError::UnknownChannel(header.sequence, header.channel_id),
+                        )));
+                    };
+                    if !self.allowed.contains(&header.channel_id) {
+                        continue;
+                    }
+                    return Some(Ok(RawMessage {
+                        topic: channel.topic.clone(),
+                        type_name: channel.type_name.clone(),
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data: data.to_vec(),
+                    }));
+                }
+            }
+        }
+    }
+}
+
+/// A file we merge ourselves: its blocks, opened in order of their start time once the
+/// next message could come from them, merged through a heap.
+#[derive(Debug)]
+struct BlockSource<'a> {
+    file: &'a McapFile,
+    blocks: &'a [Block],
+    /// Indexes into `blocks` of those in the window with allowed channels, sorted.
+    selected: Vec<usize>,
+    next_block: usize,
+    allowed: BTreeSet<u16>,
+    window: Window,
+    heap: BinaryHeap<Reverse<Pending>>,
+    next_seq: u64,
+}
+
 /// A message waiting in the merge, ordered by (log time, load order).
 #[derive(Debug)]
 struct Pending {
@@ -1170,46 +1477,14 @@ impl Ord for Pending {
     }
 }
 
-/// Iterator over [`RawMessage`]s in log-time order, from [`BagReader::read`].
-///
-/// It holds the messages of the chunks it has opened and not yet passed: chunks are
-/// opened in order of their start time, only once the next message could come from
-/// them.
-#[derive(Debug)]
-pub struct Messages<'a> {
-    bag: &'a BagReader,
-    allowed: Vec<BTreeSet<u16>>,
-    start_ns: u64,
-    end_ns: u64,
-    /// (start_ns, file, block), sorted.
-    blocks: Vec<(u64, usize, usize)>,
-    next_block: usize,
-    heap: BinaryHeap<Reverse<Pending>>,
-    next_seq: u64,
-    done: bool,
-}
-
-impl Messages<'_> {
-    /// Blocks (chunks, or message records outside chunks) decompressed so far: a
-    /// measure of how much of the file a read touched.
-    pub fn blocks_opened(&self) -> usize {
-        self.next_block
-    }
-
-    /// Blocks whose time range and channels match the read; the rest are never
-    /// decompressed.
-    pub fn blocks_selected(&self) -> usize {
-        self.blocks.len()
-    }
-
-    fn load(&mut self, file_index: usize, block_index: usize) -> Result<()> {
-        let file = &self.bag.files[file_index];
-        let block = &file.blocks[block_index];
-        for m in file.load_block(block)? {
-            if m.log_time < self.start_ns || m.log_time >= self.end_ns {
+impl BlockSource<'_> {
+    fn load(&mut self, block_index: usize) -> Result<()> {
+        let file = self.file;
+        for m in file.load_block(&self.blocks[block_index])? {
+            if !self.window.contains(m.log_time) {
                 continue;
             }
-            if !self.allowed[file_index].contains(&m.channel_id) {
+            if !self.allowed.contains(&m.channel_id) {
                 if !file.channels.contains_key(&m.channel_id) {
                     return Err(BagError::Mcap {
                         path: file.path.clone(),
@@ -1237,6 +1512,93 @@ impl Messages<'_> {
         }
         Ok(())
     }
+
+    fn next(&mut self) -> Option<Result<RawMessage>> {
+        // Open every block that could hold a message before the earliest one waiting.
+        while let Some(&b) = self.selected.get(self.next_block) {
+            let start_ns = self.blocks[b].start_ns;
+            let needed = self
+                .heap
+                .peek()
+                .is_none_or(|Reverse(p)| start_ns <= p.log_time_ns);
+            if !needed {
+                break;
+            }
+            self.next_block += 1;
+            if let Err(err) = self.load(b) {
+                return Some(Err(err));
+            }
+        }
+        self.heap.pop().map(|Reverse(p)| Ok(p.message))
+    }
+}
+
+/// Iterator over [`RawMessage`]s in log-time order, from [`BagReader::read`].
+///
+/// Each file is read in log-time order on its own (ties in file order): through mcap's
+/// `IndexedReader`, which holds the chunks it has decompressed and not yet passed, or,
+/// for a file without a usable summary, from the blocks our scan found. Several files
+/// (a split rosbag2 folder) are merged by log time, ties in the order the folder lists
+/// the files.
+#[derive(Debug)]
+pub struct Messages<'a> {
+    bag: &'a BagReader,
+    /// One per file with something to read, in the bag's order.
+    sources: Vec<Source<'a>>,
+    /// With several sources: the next message of each.
+    heads: Vec<Option<RawMessage>>,
+    /// With several sources: (log time, source) of each head.
+    heap: BinaryHeap<Reverse<(u64, usize)>>,
+    started: bool,
+    /// An error met while reading ahead, yielded after the message before it.
+    pending_error: Option<BagError>,
+    done: bool,
+}
+
+impl Messages<'_> {
+    /// Chunks (in files without a summary, also message records outside chunks)
+    /// decompressed so far: a measure of how much of the files a read touched.
+    pub fn blocks_opened(&self) -> usize {
+        self.sources.iter().map(Source::chunks_opened).sum()
+    }
+
+    /// Chunks whose time range and channels match the read; the rest are never
+    /// decompressed.
+    pub fn blocks_selected(&self) -> usize {
+        self.sources.iter().map(Source::chunks_selected).sum()
+    }
+
+    /// Reads the next message of source `i` into the merge.
+    fn refill(&mut self, i: usize) -> Result<()> {
+        match self.sources[i].next() {
+            Some(Ok(message)) => {
+                self.heap.push(Reverse((message.log_time_ns, i)));
+                self.heads[i] = Some(message);
+                Ok(())
+            }
+            Some(Err(err)) => Err(err),
+            None => Ok(()),
+        }
+    }
+
+    /// The next message of several sources.
+    fn merge_next(&mut self) -> Option<Result<RawMessage>> {
+        if !self.started {
+            self.started = true;
+            self.heads = self.sources.iter().map(|_| None).collect();
+            for i in 0..self.sources.len() {
+                if let Err(err) = self.refill(i) {
+                    return Some(Err(err));
+                }
+            }
+        }
+        let Reverse((_, i)) = self.heap.pop()?;
+        let message = self.heads[i].take()?;
+        if let Err(err) = self.refill(i) {
+            self.pending_error = Some(err);
+        }
+        Some(Ok(message))
+    }
 }
 
 impl Iterator for Messages<'_> {
@@ -1246,28 +1608,19 @@ impl Iterator for Messages<'_> {
         if self.done {
             return None;
         }
-        // Open every block that could hold a message before the earliest one waiting.
-        while let Some(&(start_ns, f, b)) = self.blocks.get(self.next_block) {
-            let needed = self
-                .heap
-                .peek()
-                .is_none_or(|Reverse(p)| start_ns <= p.log_time_ns);
-            if !needed {
-                break;
-            }
-            self.next_block += 1;
-            if let Err(err) = self.load(f, b) {
-                self.done = true;
-                return Some(Err(err));
-            }
+        if let Some(err) = self.pending_error.take() {
+            self.done = true;
+            return Some(Err(err));
         }
-        match self.heap.pop() {
-            Some(Reverse(p)) => Some(Ok(p.message)),
-            None => {
-                self.done = true;
-                None
-            }
+        let next = match self.sources.as_mut_slice() {
+            [] => None,
+            [only] => only.next(),
+            _ => self.merge_next(),
+        };
+        if !matches!(next, Some(Ok(_))) {
+            self.done = true;
         }
+        next
     }
 }
 

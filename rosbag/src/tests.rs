@@ -746,3 +746,182 @@ fn log_times_come_from_the_indexes_and_match_the_messages() {
     }
     assert!(bag.log_times("/nope").is_err());
 }
+
+/// Uncompressed files are read through mcap's `IndexedReader`, compressed ones through
+/// our own merge of the chunks: both give the same messages and select the same chunks.
+#[test]
+fn indexed_reader_and_our_merge_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = |c| {
+        WriterOptions::default()
+            .compression(c)
+            .chunk_size_bytes(4 * 1024)
+    };
+    let none = sample_file(dir.path(), "none.mcap", small(Compression::None), 100);
+    let zstd = sample_file(dir.path(), "zstd.mcap", small(Compression::Zstd), 100);
+    let none = BagReader::open(&none).unwrap();
+    let zstd = BagReader::open(&zstd).unwrap();
+    assert_eq!(none.info().unwrap().compression, ["none"]);
+    assert!(none.info().unwrap().files[0].indexed);
+    let (start, end) = (T0 + 40 * STEP, T0 + 50 * STEP);
+    for options in [
+        ReadOptions::new(),
+        ReadOptions::new()
+            .topics(["/clock", "/tf"])
+            .start_ns(start)
+            .end_ns(end),
+        ReadOptions::new().topics(["/cav1/lidar/points"]),
+        ReadOptions::new()
+            .start_ns(start + 1)
+            .end_ns(start + STEP + 2),
+    ] {
+        let messages = all(&none, &options);
+        assert!(!messages.is_empty(), "{options:?}");
+        assert_eq!(messages, all(&zstd, &options), "{options:?}");
+        let (a, b) = (none.read(&options).unwrap(), zstd.read(&options).unwrap());
+        assert_eq!(a.blocks_selected(), b.blocks_selected(), "{options:?}");
+    }
+    // A window opens only its chunks, and the reader opens exactly those it selected.
+    let all_chunks = none.read(&ReadOptions::new()).unwrap().blocks_selected();
+    let mut read = none
+        .read(
+            &ReadOptions::new()
+                .topics(["/clock", "/tf"])
+                .start_ns(start)
+                .end_ns(end),
+        )
+        .unwrap();
+    let selected = read.blocks_selected();
+    assert_eq!(read.by_ref().count(), 20);
+    assert!(selected < all_chunks / 4, "{selected} of {all_chunks}");
+    assert_eq!(read.blocks_opened(), selected);
+    for topic in none.topics() {
+        assert_eq!(
+            none.log_times(&topic.name).unwrap(),
+            zstd.log_times(&topic.name).unwrap()
+        );
+    }
+    assert_eq!(
+        none.read(&ReadOptions::new().start_ns(end).end_ns(start))
+            .unwrap()
+            .count(),
+        0
+    );
+}
+
+fn clock(nanos: i64) -> Clock {
+    Clock {
+        clock: Time::from_nanos(nanos),
+    }
+}
+
+fn clock_value(m: &RawMessage) -> (String, i64) {
+    let clock: Clock = cdr::decode(&m.data).unwrap();
+    (m.topic.to_string(), clock.clock.as_nanos())
+}
+
+#[test]
+fn equal_log_times_keep_file_order() {
+    let dir = tempfile::tempdir().unwrap();
+    for compression in [Compression::None, Compression::Zstd] {
+        let path = dir.path().join(format!("ties_{compression:?}.mcap"));
+        let options = WriterOptions::default()
+            .compression(compression)
+            .chunk_size_bytes(512);
+        let mut bag = BagWriter::create_file(&path, options).unwrap();
+        bag.add_topic::<Clock>("/a", &Qos::default()).unwrap();
+        bag.add_topic::<Clock>("/b", &Qos::default()).unwrap();
+        // Ten messages at each time, alternating topics, over many chunks (chunk
+        // boundaries fall between messages of one time).
+        let mut expected = Vec::new();
+        for i in 0..200i64 {
+            let topic = if i % 2 == 0 { "/a" } else { "/b" };
+            bag.write(topic, T0 + (i as u64 / 10) * STEP, &clock(i))
+                .unwrap();
+            expected.push((topic.to_string(), i));
+        }
+        bag.finish().unwrap();
+        let bag = BagReader::open(&path).unwrap();
+        assert!(bag.info().unwrap().files[0].chunk_count > 10);
+        let got: Vec<_> = all(&bag, &ReadOptions::new())
+            .iter()
+            .map(clock_value)
+            .collect();
+        assert_eq!(got, expected, "{compression:?}");
+        let window = ReadOptions::new()
+            .start_ns(T0 + 3 * STEP)
+            .end_ns(T0 + 5 * STEP);
+        let got: Vec<_> = all(&bag, &window).iter().map(clock_value).collect();
+        assert_eq!(got, expected[30..50], "{compression:?}");
+    }
+
+    // Across the files of a folder, ties in the order metadata.yaml lists them.
+    let folder = dir.path().join("split");
+    std::fs::create_dir(&folder).unwrap();
+    for (k, compression) in [Compression::Zstd, Compression::None]
+        .into_iter()
+        .enumerate()
+    {
+        let options = WriterOptions::default().compression(compression);
+        let path = folder.join(format!("split_{k}.mcap"));
+        let mut bag = BagWriter::create_file(path, options).unwrap();
+        bag.add_topic::<Clock>("/clock", &Qos::default()).unwrap();
+        for i in 0..10i64 {
+            let value = clock(100 * k as i64 + i);
+            bag.write("/clock", T0 + i as u64 * STEP, &value).unwrap();
+        }
+        bag.finish().unwrap();
+    }
+    let yaml = "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  \
+                relative_file_paths: [split_0.mcap, split_1.mcap]\n";
+    std::fs::write(folder.join("metadata.yaml"), yaml).unwrap();
+    let bag = BagReader::open(&folder).unwrap();
+    let got: Vec<i64> = all(&bag, &ReadOptions::new())
+        .iter()
+        .map(|m| clock_value(m).1)
+        .collect();
+    let expected: Vec<i64> = (0..10).flat_map(|i| [i, 100 + i]).collect();
+    assert_eq!(got, expected);
+}
+
+#[test]
+fn damaged_uncompressed_chunks_fail_their_crc() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = WriterOptions::default()
+        .compression(Compression::None)
+        .chunk_size_bytes(4096);
+    let good = sample_file(dir.path(), "plain.mcap", options, 20);
+    let mut bytes = std::fs::read(&good).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    // A byte of message data inside the third chunk.
+    let chunk = &summary.chunk_indexes[2];
+    let at = chunk.compressed_data_offset().unwrap() + chunk.compressed_size / 2;
+    bytes[at as usize] ^= 0xff;
+    let path = dir.path().join("plain_flipped.mcap");
+    std::fs::write(&path, &bytes).unwrap();
+    let bag = BagReader::open(&path).unwrap();
+    let err = bag
+        .read(&ReadOptions::new())
+        .unwrap()
+        .collect::<Result<Vec<_>>>()
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BagError::Mcap {
+                source: mcap::McapError::BadChunkCrc { .. },
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("plain_flipped.mcap"), "{err}");
+    // And again: only chunks found good are not checked twice.
+    assert!(bag.read(&ReadOptions::new()).unwrap().any(|m| m.is_err()));
+    // A read that does not open that chunk is not affected.
+    let end = summary.chunk_indexes[1].message_end_time;
+    assert!(bag
+        .read(&ReadOptions::new().end_ns(end))
+        .unwrap()
+        .all(|m| m.is_ok()));
+}
