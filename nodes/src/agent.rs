@@ -1,32 +1,43 @@
-//! The agent node's logic (one per CAV and RSU): LiDAR sweeps and odometry in, one
+//! The agent node's logic (one per CAV and RSU): LiDAR sweeps and a pose in, one
 //! compressed BEV feature per step out.
 //!
-//! - **Inputs**: `points_topic` (PointCloud2 in `<agent>/lidar`, any layout
-//!   [`read_points`] reads), `odometry_topic` (`<agent>/base_link` in `map`),
-//!   `/tf_static` (`<agent>/base_link` -> the cloud's frame, transient-local).
+//! - **Inputs**: `points_topic` (PointCloud2 in any frame the transform tree connects
+//!   to `base_frame`, any layout [`read_points`] reads, QoS `points_qos`), the pose
+//!   by `pose_source` (`odometry`: `odometry_topic`, `base_frame` in `map`; `tf`:
+//!   `map_frame -> base_frame` from `/tf` + `/tf_static`; `static`: `static_pose`),
+//!   `/tf_static` (transient-local) and `/tf` (the cloud's frame into `base_frame`,
+//!   through any chain of frames: [`TfBuffer`]).
 //! - **Steps** (`step_hz`, 2 Hz): aligned to cloud stamps on the grid of multiples of
 //!   the step period (so that every agent steps at the same stamps): a cloud whose
 //!   stamp is at least the next grid point minus [`TRIGGER_TOLERANCE`] of a period
 //!   triggers a step; other clouds are only counted (not decoded). A step moves the
 //!   cloud into the agent's model frame (`Pose2::model_frame(map_from_base)`, points
-//!   through `map_from_base * base_from_lidar`, exactly as training does), encodes it
-//!   ([`Runtime::encode_frame`]), keeps it in the [`History`], fuses the last
+//!   through `map_from_base * base_from_sensor`, exactly as training does), with
+//!   intensities scaled by `intensity_max` onto [0, 1] ([`scale_intensity`]), encodes
+//!   it ([`Runtime::encode_frame`]), keeps it in the [`History`], fuses the last
 //!   `history_frames` slots a period apart (tolerance a quarter period) with
 //!   [`Runtime::agent_feature`], and publishes an `AgentState` and then the
 //!   `BevFeature` (F16, LZ4; one frame; pose = the model frame; frame
-//!   `<agent>/base_link`; `model_id` from the runtime; `sequence` +1 per feature).
-//! - **Odometry**: the pose at the cloud's stamp by the one lookup policy
-//!   (`v2xpnp_vocab::pose_at`: interpolated between the messages around it, else the
-//!   nearest within [`ODOMETRY_TOLERANCE_NS`]); a step cloud waits (without blocking) until an
-//!   odometry message at or after its stamp or the next cloud arrives.
+//!   `base_frame`; `model_id` from the runtime; `sequence` +1 per feature).
+//! - **Pose** at the cloud's stamp by the one lookup policy (`v2xpnp_vocab::pose_at`:
+//!   interpolated between the samples around it, else the nearest within
+//!   [`ODOMETRY_TOLERANCE_NS`]), for odometry and for every moving `/tf` edge alike.
+//!   A step cloud waits (without blocking) until a sample at or after its stamp or
+//!   the next cloud arrives, with `pose_source: tf` at most `tf_timeout_secs` of wall
+//!   time. A static pose needs no wait. The cloud's frame is looked up in the tree
+//!   when the cloud arrives (a moving sensor edge: the samples then at hand).
 //! - **Drops** (counted by reason in [`AgentNode::drops`], logged rate-limited):
-//!   `malformed_cloud`, `no_finite_points`, `no_tf_static`, `no_odometry`,
-//!   `time_backwards`, `bad_odometry`, `bad_tf`, `inference`, `feature_encode`,
-//!   `publish`. A cloud more than [`JUMP_BACK_NS`] older than the last one (a bag
-//!   that loops, a restarted player), or `/clock` jumping back as much, clears the
-//!   history and the step grid instead.
+//!   `malformed_cloud`, `no_finite_points`, `no_tf_static` (no transform from the
+//!   cloud's frame to `base_frame`: the frame is unknown or not connected),
+//!   `no_odometry`, `no_tf` (no `map_frame -> base_frame` transform brackets the
+//!   stamp), `time_backwards`, `bad_odometry`, `bad_tf`, `inference`,
+//!   `feature_encode`, `publish`. A cloud more than [`JUMP_BACK_NS`] older than the
+//!   last one (a bag that loops, a restarted player), or `/clock` jumping back as
+//!   much, clears the history and the step grid instead.
+//! - **Silent inputs**: an input with nothing for 5 s is named in the log with its
+//!   type and QoS ([`InputWatch`]).
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -35,17 +46,21 @@ use serde::{Deserialize, Serialize};
 use v2xpnp_models::runtime::{History, Runtime};
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::feature::{self, Codec, Dtype, Shape};
-use v2xpnp_msgs::geometry_msgs::Twist;
+use v2xpnp_msgs::geometry_msgs::{TransformStamped, Twist};
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, Points, ReadOptions};
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
+use v2xpnp_msgs::RosMessage;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform, pose_of_iso};
-use v2xpnp_vocab::{points_to_model, pose_at, AgentType, Pose2, PoseLookup, POSE_TOLERANCE_NS};
+use v2xpnp_vocab::tf::{iso_of_xyz_rpy, TfBuffer};
+use v2xpnp_vocab::{
+    points_to_model, pose_at, wrap_angle, AgentType, Pose2, PoseLookup, POSE_TOLERANCE_NS,
+};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::drops::Drops;
@@ -53,6 +68,7 @@ use crate::node::{check, check_agent, check_transport, drain, Result};
 use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
+use crate::watch::{InputId, InputWatch};
 
 /// Odometry farther than this from a cloud's stamp is not used for it (ns); between
 /// two odometry messages the pose is interpolated (the one lookup policy,
@@ -71,6 +87,10 @@ pub const CLOUD_QUEUE_DEPTH: u32 = 20;
 
 /// Odometry kept (ns before the newest).
 const ODOMETRY_KEEP_NS: i64 = 2_000_000_000;
+
+/// With `pose_source: tf`, the twist of an AgentState is the pose difference over
+/// this interval (ns).
+pub const TF_TWIST_DT_NS: i64 = 100_000_000;
 
 /// Resolves the topic parameters of an agent node in its namespace (remaps applied).
 ///
@@ -152,12 +172,23 @@ struct Pending {
     base_from_sensor: Isometry3<f64>,
     receive_ns: Option<u64>,
     parse: Duration,
+    since: Instant,
 }
 
 enum Lookup {
     Found(Isometry3<f64>, Twist),
-    Missing(String),
+    /// The drop reason and why.
+    Missing(&'static str, String),
     NotYet,
+}
+
+/// What the node's inputs are in its [`InputWatch`].
+#[derive(Debug, Clone, Copy)]
+struct Watched {
+    clouds: InputId,
+    odometry: Option<InputId>,
+    tf: Option<InputId>,
+    tf_static: InputId,
 }
 
 /// One agent node over any transport (see the module docs).
@@ -167,13 +198,18 @@ pub struct AgentNode<'r> {
     runtime: &'r Runtime,
     clock: Box<dyn Clock>,
     clouds: TypedSubscriber<PointCloud2>,
-    odometry: TypedSubscriber<Odometry>,
+    odometry: Option<TypedSubscriber<Odometry>>,
+    tf: TypedSubscriber<TFMessage>,
     tf_static: TypedSubscriber<TFMessage>,
     features: TypedPublisher<BevFeature>,
     states: TypedPublisher<AgentState>,
     base_frame: String,
     default_sensor_frame: String,
-    base_from_sensor: BTreeMap<String, Isometry3<f64>>,
+    tree: TfBuffer,
+    static_edges: BTreeSet<(String, String)>,
+    static_pose: Isometry3<f64>,
+    watch: InputWatch,
+    watched: Watched,
     odom: VecDeque<(i64, Isometry3<f64>, Twist)>,
     pending: Option<Pending>,
     history: History,
@@ -201,29 +237,78 @@ impl<'r> AgentNode<'r> {
         transport: &dyn Transport,
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
-        let cloud_qos = match p.points_qos {
-            CloudQos::Reliable => Qos::reliable(CLOUD_QUEUE_DEPTH),
-            CloudQos::SensorData => Qos::sensor_data(),
-        };
+        let cloud_qos = p.points_qos.qos();
         let clouds = transport.subscriber::<PointCloud2>(&p.points_topic, &cloud_qos)?;
-        let odometry = transport.subscriber::<Odometry>(&p.odometry_topic, &Qos::reliable(50))?;
+        let odom_qos = Qos::reliable(50);
+        let odometry = match p.pose_source {
+            PoseSource::Odometry => {
+                Some(transport.subscriber::<Odometry>(&p.odometry_topic, &odom_qos)?)
+            }
+            PoseSource::Tf | PoseSource::Static => None,
+        };
+        // /tf always: a cloud's frame may move relative to base_frame.
+        let tf_qos = Qos::reliable(100);
+        let tf = transport.subscriber::<TFMessage>(topics::TF, &tf_qos)?;
         let tf_static =
             transport.subscriber::<TFMessage>(topics::TF_STATIC, &Qos::transient_local())?;
         let features = transport.publisher::<BevFeature>(&p.features_topic, &Qos::reliable(10))?;
         let states = transport.publisher::<AgentState>(&p.states_topic, &Qos::reliable(10))?;
         let period_ns = (1e9 / p.step_hz).round() as i64;
+        let base_frame = p.base_frame();
+        let now = Instant::now();
+        let mut watch = InputWatch::new(name);
+        let cloud_hint = match p.points_qos {
+            CloudQos::Reliable => {
+                "a reliable subscription does not match a best-effort driver over DDS (set \
+                 points_qos: sensor_data)"
+            }
+            CloudQos::SensorData => "",
+        };
+        let watched = Watched {
+            clouds: watch.add(
+                &p.points_topic,
+                PointCloud2::TYPE_NAME,
+                &cloud_qos,
+                cloud_hint,
+                now,
+            ),
+            odometry: odometry
+                .as_ref()
+                .map(|_| watch.add(&p.odometry_topic, Odometry::TYPE_NAME, &odom_qos, "", now)),
+            tf: (p.pose_source == PoseSource::Tf).then(|| {
+                watch.add(
+                    topics::TF,
+                    TFMessage::TYPE_NAME,
+                    &tf_qos,
+                    &format!("pose_source tf looks up {} -> {base_frame}", p.map_frame),
+                    now,
+                )
+            }),
+            tf_static: watch.add(
+                topics::TF_STATIC,
+                TFMessage::TYPE_NAME,
+                &Qos::transient_local(),
+                &format!("clouds are moved into {base_frame} by it"),
+                now,
+            ),
+        };
         Ok(Self {
-            base_frame: format!("{}/base_link", p.agent_id),
             default_sensor_frame: format!("{}/lidar", p.agent_id),
+            static_pose: p.static_pose.isometry().unwrap_or_else(Isometry3::identity),
+            base_frame,
             p,
             runtime,
             clock,
             clouds,
             odometry,
+            tf,
             tf_static,
             features,
             states,
-            base_from_sensor: BTreeMap::new(),
+            tree: TfBuffer::new(),
+            static_edges: BTreeSet::new(),
+            watch,
+            watched,
             odom: VecDeque::new(),
             pending: None,
             history: History::new(),
@@ -260,6 +345,7 @@ impl<'r> AgentNode<'r> {
     /// Only when a subscription fails for good; bad input is dropped and counted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
+        self.watch.poll(Instant::now());
         self.drain_side_inputs();
         let mut clouds = Vec::new();
         let drops = &mut self.drops;
@@ -277,6 +363,8 @@ impl<'r> AgentNode<'r> {
                 _ => drops.drop("transport", e),
             },
         );
+        self.watch
+            .seen(self.watched.clouds, clouds.len(), Instant::now());
         self.drain_side_inputs();
         for c in clouds {
             self.on_cloud(
@@ -315,50 +403,42 @@ impl<'r> AgentNode<'r> {
     }
 
     fn drain_side_inputs(&mut self) {
-        let mut tfs = Vec::new();
+        let now = Instant::now();
         let drops = &mut self.drops;
+        let mut statics = Vec::new();
         drain(
             &mut self.tf_static,
-            |m| tfs.push(m.msg),
+            |m| statics.push(m.msg),
             |e| drops.drop("bad_tf", e),
         );
-        for tf in tfs {
-            for t in tf.transforms {
-                if t.header.frame_id != self.base_frame {
-                    continue;
-                }
-                match iso_of_transform(&t.transform) {
-                    Some(iso) => {
-                        if self
-                            .base_from_sensor
-                            .insert(t.child_frame_id.clone(), iso)
-                            .is_none()
-                        {
-                            tracing::info!(
-                                "{}: /tf_static {} -> {} received",
-                                self.p.agent_id,
-                                self.base_frame,
-                                t.child_frame_id
-                            );
-                        }
-                    }
-                    None => self.drops.drop(
-                        "bad_tf",
-                        format!(
-                            "/tf_static {} -> {}: non-finite or zero rotation",
-                            t.header.frame_id, t.child_frame_id
-                        ),
-                    ),
-                }
-            }
+        let mut moving = Vec::new();
+        drain(
+            &mut self.tf,
+            |m| moving.push(m.msg),
+            |e| drops.drop("bad_tf", e),
+        );
+        self.watch.seen(self.watched.tf_static, statics.len(), now);
+        if let Some(id) = self.watched.tf {
+            self.watch.seen(id, moving.len(), now);
+        }
+        for t in statics.into_iter().flat_map(|m| m.transforms) {
+            self.on_transform(t, true);
+        }
+        for t in moving.into_iter().flat_map(|m| m.transforms) {
+            self.on_transform(t, false);
         }
         let mut odoms = Vec::new();
-        let drops = &mut self.drops;
-        drain(
-            &mut self.odometry,
-            |m| odoms.push(m.msg),
-            |e| drops.drop("bad_odometry", e),
-        );
+        if let Some(sub) = &mut self.odometry {
+            let drops = &mut self.drops;
+            drain(
+                sub,
+                |m| odoms.push(m.msg),
+                |e| drops.drop("bad_odometry", e),
+            );
+        }
+        if let Some(id) = self.watched.odometry {
+            self.watch.seen(id, odoms.len(), now);
+        }
         for o in odoms {
             self.on_odometry(o);
         }
@@ -368,6 +448,42 @@ impl<'r> AgentNode<'r> {
                 jump as f64 * 1e-9
             ));
             self.odom.clear();
+            self.tree.clear_moving();
+        }
+    }
+
+    /// One transform of `/tf_static` (`fixed`) or `/tf` into the tree.
+    fn on_transform(&mut self, t: TransformStamped, fixed: bool) {
+        let (parent, child) = (&t.header.frame_id, &t.child_frame_id);
+        let topic = if fixed { topics::TF_STATIC } else { topics::TF };
+        let iso = match iso_of_transform(&t.transform) {
+            Some(iso) if !parent.is_empty() && !child.is_empty() && parent != child => iso,
+            Some(_) => {
+                self.drops.drop(
+                    "bad_tf",
+                    format!("{topic} {parent:?} -> {child:?}: empty or equal frame ids"),
+                );
+                return;
+            }
+            None => {
+                self.drops.drop(
+                    "bad_tf",
+                    format!("{topic} {parent} -> {child}: non-finite or zero rotation"),
+                );
+                return;
+            }
+        };
+        if fixed {
+            self.tree.set_static(parent, child, iso);
+            if self.static_edges.insert((parent.clone(), child.clone())) {
+                tracing::info!(
+                    "{}: /tf_static {parent} -> {child} received",
+                    self.p.agent_id
+                );
+            }
+        } else {
+            self.tree
+                .push(parent, child, t.header.stamp.as_nanos(), iso);
         }
     }
 
@@ -456,15 +572,19 @@ impl<'r> AgentNode<'r> {
         } else {
             cloud.header.frame_id.clone()
         };
-        let Some(&base_from_sensor) = self.base_from_sensor.get(&frame) else {
-            self.drops.drop(
-                "no_tf_static",
-                format!(
-                    "cloud at {stamp} ns: no /tf_static transform {} -> {frame} yet",
-                    self.base_frame
-                ),
-            );
-            return;
+        let base_from_sensor = match self.tree.lookup(&self.base_frame, &frame, stamp) {
+            Ok(l) => l.target_from_source,
+            Err(e) => {
+                self.drops.drop(
+                    "no_tf_static",
+                    format!(
+                        "cloud at {stamp} ns in frame {frame}: no /tf_static (or /tf) \
+                         transform {} -> {frame} yet: {e}",
+                        self.base_frame
+                    ),
+                );
+                return;
+            }
         };
         let t0 = Instant::now();
         let points = match read_points(&cloud, &ReadOptions::default()) {
@@ -491,6 +611,7 @@ impl<'r> AgentNode<'r> {
             base_from_sensor,
             receive_ns,
             parse: t0.elapsed(),
+            since: Instant::now(),
         });
         self.try_finish_pending(false);
     }
@@ -498,7 +619,7 @@ impl<'r> AgentNode<'r> {
     fn odometry_at(&self, t: i64, force: bool) -> Lookup {
         let Some(&(newest, _, _)) = self.odom.back() else {
             return if force {
-                Lookup::Missing("no odometry received".into())
+                Lookup::Missing("no_odometry", "no odometry received".into())
             } else {
                 Lookup::NotYet
             };
@@ -508,25 +629,74 @@ impl<'r> AgentNode<'r> {
         }
         match pose_at(self.odom.len(), |i| self.odom[i].0, |i| self.odom[i].1, t) {
             PoseLookup::Found(iso, nearest) => Lookup::Found(iso, self.odom[nearest].2.clone()),
-            PoseLookup::TooFar { dt_ns } => Lookup::Missing(format!(
-                "the nearest odometry is {:.0} ms away (limit {} ms)",
-                dt_ns as f64 * 1e-6,
-                ODOMETRY_TOLERANCE_NS / 1_000_000
-            )),
-            PoseLookup::Empty => Lookup::Missing("no odometry received".into()),
+            PoseLookup::TooFar { dt_ns } => Lookup::Missing(
+                "no_odometry",
+                format!(
+                    "the nearest odometry is {:.0} ms away (limit {} ms)",
+                    dt_ns as f64 * 1e-6,
+                    ODOMETRY_TOLERANCE_NS / 1_000_000
+                ),
+            ),
+            PoseLookup::Empty => Lookup::Missing("no_odometry", "no odometry received".into()),
+        }
+    }
+
+    /// `map_frame -> base_frame` at `t` from the transform tree: waits (unless
+    /// `force`) while no moving edge on the path has a sample at or after `t`.
+    fn tf_at(&self, t: i64, force: bool) -> Lookup {
+        let (map, base) = (&self.p.map_frame, &self.base_frame);
+        match self.tree.lookup(map, base, t) {
+            Ok(l) if !force && l.newest_ns.is_some_and(|n| n < t) => Lookup::NotYet,
+            Ok(l) => {
+                let twist = self.tf_twist(t, &l.target_from_source);
+                Lookup::Found(l.target_from_source, twist)
+            }
+            Err(_) if !force => Lookup::NotYet,
+            Err(e) => Lookup::Missing("no_tf", format!("{map} -> {base}: {e}")),
+        }
+    }
+
+    /// The body-frame twist of `base_frame` at `t` by differencing the tree over
+    /// [`TF_TWIST_DT_NS`] (zero when the earlier pose is not available).
+    fn tf_twist(&self, t: i64, map_from_base: &Isometry3<f64>) -> Twist {
+        let mut twist = Twist::default();
+        let Ok(prev) = self
+            .tree
+            .lookup(&self.p.map_frame, &self.base_frame, t - TF_TWIST_DT_NS)
+        else {
+            return twist;
+        };
+        let prev = prev.target_from_source;
+        let dt = TF_TWIST_DT_NS as f64 * 1e-9;
+        let v_map = (map_from_base.translation.vector - prev.translation.vector) / dt;
+        let v = map_from_base.rotation.inverse() * v_map;
+        (twist.linear.x, twist.linear.y, twist.linear.z) = (v.x, v.y, v.z);
+        let yaw = |iso: &Isometry3<f64>| iso.rotation.euler_angles().2;
+        twist.angular.z = wrap_angle(yaw(map_from_base) - yaw(&prev)) / dt;
+        twist
+    }
+
+    /// The pose of `base_frame` in `map_frame` at `t` by `pose_source`.
+    fn pose_at_stamp(&self, t: i64, force: bool) -> Lookup {
+        match self.p.pose_source {
+            PoseSource::Odometry => self.odometry_at(t, force),
+            PoseSource::Tf => self.tf_at(t, force),
+            PoseSource::Static => Lookup::Found(self.static_pose, Twist::default()),
         }
     }
 
     fn try_finish_pending(&mut self, force: bool) {
-        let Some(stamp) = self.pending.as_ref().map(|p| p.stamp_ns) else {
+        let Some((stamp, since)) = self.pending.as_ref().map(|p| (p.stamp_ns, p.since)) else {
             return;
         };
-        match self.odometry_at(stamp, force) {
+        let timed_out = self.p.pose_source == PoseSource::Tf
+            && since.elapsed().as_secs_f64() >= self.p.tf_timeout_secs;
+        match self.pose_at_stamp(stamp, force || timed_out) {
             Lookup::NotYet => {}
-            Lookup::Missing(why) => {
+            Lookup::Missing(reason, why) => {
                 self.pending = None;
                 self.drops
-                    .drop("no_odometry", format!("cloud at {stamp} ns: {why}"));
+                    .drop(reason, format!("cloud at {stamp} ns: {why}"));
             }
             Lookup::Found(map_from_base, twist) => {
                 if let Some(p) = self.pending.take() {
@@ -542,7 +712,8 @@ impl<'r> AgentNode<'r> {
         let map_from_lidar = map_from_base * p.base_from_sensor;
         let frame = Pose2::model_frame(&map_from_base);
         let n = p.points.len();
-        let intensity = p.points.intensity.unwrap_or_else(|| vec![0.0; n]);
+        let mut intensity = p.points.intensity.unwrap_or_else(|| vec![0.0; n]);
+        scale_intensity(&mut intensity, self.p.intensity_max);
         let (mut xyz, mut inten) = (Vec::new(), Vec::new());
         points_to_model(
             &map_from_lidar,
@@ -675,11 +846,82 @@ impl<'r> AgentNode<'r> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CloudQos {
-    /// Reliable, keep last 5 (what `ros2 bag play` and `v2xpnp play` publish).
+    /// Reliable, keep last [`CLOUD_QUEUE_DEPTH`] (what `v2xpnp play --reliable`
+    /// publishes; replays stay deterministic). Over DDS it matches reliable writers
+    /// only.
     #[default]
     Reliable,
-    /// Best effort, keep last 5 (`rclcpp::SensorDataQoS`, what LiDAR drivers publish).
+    /// Best effort, keep last 5 (`rclcpp::SensorDataQoS`, what LiDAR drivers and
+    /// Autoware use; also spelled `best_effort`). Over DDS it matches reliable and
+    /// best-effort writers.
+    #[serde(alias = "best_effort")]
     SensorData,
+}
+
+impl CloudQos {
+    /// The subscription's QoS profile.
+    pub fn qos(self) -> Qos {
+        match self {
+            CloudQos::Reliable => Qos::reliable(CLOUD_QUEUE_DEPTH),
+            CloudQos::SensorData => Qos::sensor_data(),
+        }
+    }
+}
+
+/// Where an agent's pose (`base_frame` in `map_frame`) at a cloud's stamp comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// nav_msgs/Odometry on `odometry_topic` (its pose is `base_frame` in `map`).
+    #[default]
+    Odometry,
+    /// `map_frame -> base_frame` from `/tf` and `/tf_static` (Autoware's
+    /// localization publishes it), through any chain of frames.
+    Tf,
+    /// A fixed, surveyed pose (`static_pose`): an RSU.
+    Static,
+}
+
+/// A surveyed pose of `base_frame` in `map_frame` (`pose_source: static`): position
+/// in metres, angles in radians (roll and pitch are usually 0: the model frame is
+/// levelled anyway, but they tilt the cloud).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StaticPose {
+    /// x in map (m).
+    pub x: f64,
+    /// y in map (m).
+    pub y: f64,
+    /// z in map (m): the ground under the sensor (`base_link` at the pole's foot).
+    pub z: f64,
+    /// Roll (rad).
+    pub roll: f64,
+    /// Pitch (rad).
+    pub pitch: f64,
+    /// Yaw (rad, counter-clockwise from map x).
+    pub yaw: f64,
+}
+
+impl StaticPose {
+    /// `map_from_base`; `None` when a value is not finite.
+    pub fn isometry(&self) -> Option<Isometry3<f64>> {
+        iso_of_xyz_rpy([self.x, self.y, self.z], [self.roll, self.pitch, self.yaw])
+    }
+}
+
+/// Maps a driver's raw intensities onto the [0, 1] range the model was trained on
+/// (the simulator's and the sample bags' convention): divided by `full_scale` (1 for
+/// the simulator, 255 for 8-bit drivers such as Ouster's and Velodyne's, 65535 for
+/// 16-bit ones), clamped to [0, 1]; a non-finite value becomes 0.
+pub fn scale_intensity(values: &mut [f32], full_scale: f64) {
+    let full = full_scale as f32;
+    for v in values {
+        *v = if v.is_finite() {
+            (*v / full).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+    }
 }
 
 /// The parameters of `agent_node` (one per CAV and RSU). Topic names are resolved with
@@ -696,10 +938,27 @@ pub struct AgentNodeParams {
     pub agent_index: i64,
     /// PointCloud2 input.
     pub points_topic: String,
-    /// QoS of the cloud subscription: `reliable` or `sensor_data`.
+    /// QoS of the cloud subscription: `reliable` (replays) or `sensor_data` (also
+    /// `best_effort`: drivers).
     pub points_qos: CloudQos,
-    /// nav_msgs/Odometry input (pose in `map`).
+    /// Full scale of the cloud's intensity (1.0 simulator and bags, 255.0 8-bit
+    /// drivers, 65535.0 16-bit): intensities are divided by it and clamped to [0, 1].
+    pub intensity_max: f64,
+    /// Where the pose comes from: `odometry`, `tf` or `static`.
+    pub pose_source: PoseSource,
+    /// nav_msgs/Odometry input (pose in `map`), with `pose_source: odometry`.
     pub odometry_topic: String,
+    /// The world frame of the poses (`tf`: the lookup's target).
+    pub map_frame: String,
+    /// The agent's body frame; empty: `<agent_id>/base_link`. Clouds are moved into
+    /// it by `/tf_static` (or `/tf`) from their `header.frame_id`.
+    pub base_frame: String,
+    /// With `pose_source: tf`: how long (wall time) a step cloud waits for a
+    /// transform at or after its stamp before the nearest one is used (s).
+    pub tf_timeout_secs: f64,
+    /// With `pose_source: static`: `base_frame`'s surveyed pose in `map_frame`
+    /// (`static_pose.x`, `.y`, `.z`, `.roll`, `.pitch`, `.yaw`).
+    pub static_pose: StaticPose,
     /// BevFeature output (one shared topic, sender id inside).
     pub features_topic: String,
     /// AgentState output.
@@ -726,7 +985,13 @@ impl Default for AgentNodeParams {
             agent_index: 0,
             points_topic: topics::LIDAR_POINTS.into(),
             points_qos: CloudQos::Reliable,
+            intensity_max: 1.0,
+            pose_source: PoseSource::Odometry,
             odometry_topic: topics::ODOMETRY.into(),
+            map_frame: "map".into(),
+            base_frame: String::new(),
+            tf_timeout_secs: 0.2,
+            static_pose: StaticPose::default(),
             features_topic: topics::BEV_FEATURES.into(),
             states_topic: topics::AGENT_STATES.into(),
             step_hz: 2.0,
@@ -757,6 +1022,148 @@ impl AgentNodeParams {
         check(!self.model_config.is_empty(), node, || {
             "`model_config` must be set".into()
         })?;
+        check(
+            self.intensity_max.is_finite() && self.intensity_max > 0.0,
+            node,
+            || {
+                format!(
+                    "`intensity_max` must be > 0 (1.0, 255.0, 65535.0), got {}",
+                    self.intensity_max
+                )
+            },
+        )?;
+        check(
+            self.tf_timeout_secs.is_finite() && self.tf_timeout_secs >= 0.0,
+            node,
+            || {
+                format!(
+                    "`tf_timeout_secs` must be >= 0, got {}",
+                    self.tf_timeout_secs
+                )
+            },
+        )?;
+        check(!self.map_frame.is_empty(), node, || {
+            "`map_frame` must be set (`map`)".into()
+        })?;
+        check(self.static_pose.isometry().is_some(), node, || {
+            format!("`static_pose` must be finite, got {:?}", self.static_pose)
+        })?;
         check_transport(node, self.transport)
+    }
+
+    /// The body frame: `base_frame`, or `<agent_id>/base_link` when it is empty.
+    pub fn base_frame(&self) -> String {
+        if self.base_frame.is_empty() {
+            format!("{}/base_link", self.agent_id)
+        } else {
+            self.base_frame.clone()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intensities_map_onto_the_trained_range() {
+        let mut sim = vec![0.0, 0.25, 1.0];
+        scale_intensity(&mut sim, 1.0);
+        assert_eq!(sim, [0.0, 0.25, 1.0], "the simulator's [0, 1] is unchanged");
+        let mut ouster = vec![0.0, 51.0, 255.0, 300.0, -1.0, f32::NAN];
+        scale_intensity(&mut ouster, 255.0);
+        assert_eq!(ouster, [0.0, 0.2, 1.0, 1.0, 0.0, 0.0]);
+        let mut u16s = vec![65535.0, 6553.5];
+        scale_intensity(&mut u16s, 65535.0);
+        assert!((u16s[0] - 1.0).abs() < 1e-6 && (u16s[1] - 0.1).abs() < 1e-6);
+    }
+
+    #[test]
+    fn pose_parameters_read_validate_and_default() -> std::result::Result<(), ParamsError> {
+        let c = NodeConfig::from_args(
+            "agent_node",
+            "/rsu1",
+            [
+                "--ros-args",
+                "-p",
+                "agent_id:=rsu1",
+                "-p",
+                "agent_type:=rsu",
+                "-p",
+                "agent_index:=-1",
+                "-p",
+                "pose_source:=static",
+                "-p",
+                "static_pose.x:=12.5",
+                "-p",
+                "static_pose.y:=-3",
+                "-p",
+                "static_pose.yaw:=1.2",
+                "-p",
+                "points_qos:=best_effort",
+                "-p",
+                "intensity_max:=255.0",
+                "-p",
+                "base_frame:=base_link",
+            ],
+        )?;
+        let p = c.typed::<AgentNodeParams>()?.node;
+        p.validate(&c.fqn())?;
+        assert_eq!(p.pose_source, PoseSource::Static);
+        assert_eq!(
+            p.points_qos,
+            CloudQos::SensorData,
+            "best_effort is sensor_data"
+        );
+        assert_eq!(p.points_qos.qos(), Qos::sensor_data());
+        assert_eq!(p.base_frame(), "base_link");
+        let iso = p.static_pose.isometry().unwrap_or_else(Isometry3::identity);
+        assert!(
+            (iso.translation.x - 12.5).abs() < 1e-12 && (iso.translation.y + 3.0).abs() < 1e-12
+        );
+        assert!((iso.rotation.euler_angles().2 - 1.2).abs() < 1e-12);
+        assert_eq!(p.static_pose.z, 0.0);
+
+        let d = AgentNodeParams {
+            agent_id: "cav1".into(),
+            agent_index: 1,
+            ..AgentNodeParams::default()
+        };
+        assert_eq!(d.pose_source, PoseSource::Odometry);
+        assert_eq!(d.base_frame(), "cav1/base_link");
+        assert_eq!(d.intensity_max, 1.0);
+        for bad in [
+            AgentNodeParams {
+                intensity_max: 0.0,
+                ..d.clone()
+            },
+            AgentNodeParams {
+                tf_timeout_secs: -1.0,
+                ..d.clone()
+            },
+            AgentNodeParams {
+                static_pose: StaticPose {
+                    yaw: f64::NAN,
+                    ..StaticPose::default()
+                },
+                ..d.clone()
+            },
+            AgentNodeParams {
+                map_frame: String::new(),
+                ..d.clone()
+            },
+        ] {
+            assert!(bad.validate("/cav1/agent_node").is_err(), "{bad:?}");
+        }
+        let typo =
+            NodeConfig::from_args("agent_node", "/", ["--ros-args", "-p", "pose_source:=gps"])?;
+        assert!(typo.typed::<AgentNodeParams>().is_err());
+        let typo = NodeConfig::from_args(
+            "agent_node",
+            "/",
+            ["--ros-args", "-p", "static_pose.heading:=1.0"],
+        )?;
+        assert!(typo.typed::<AgentNodeParams>().is_err());
+        Ok(())
     }
 }

@@ -24,6 +24,8 @@
 //!   `capacity` (beyond the model's `fusion.max_agents`, farthest first).
 //! - **Outputs**: `PredictedObjects` and `MarkerArray` in `map`, stamped `t`
 //!   ([`crate::convert`] has the field conventions), also when nothing is detected.
+//! - An input with nothing for 5 s is named in the log with its type and QoS
+//!   ([`InputWatch`]).
 //! - Bad input (an ego feature that does not decode, a feature of another model, an
 //!   invalid map) is dropped and counted; the node keeps running.
 
@@ -39,6 +41,7 @@ use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::feature::{self, Shape};
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
 use v2xpnp_msgs::visualization_msgs::MarkerArray;
+use v2xpnp_msgs::RosMessage;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
@@ -50,6 +53,7 @@ use crate::node::{check, check_agent, check_transport, drain, Result};
 use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
+use crate::watch::{InputId, InputWatch};
 
 /// Features of different agents this close in time belong to the same step (ns).
 pub const STEP_MATCH_NS: i64 = 100_000_000;
@@ -167,6 +171,9 @@ pub struct FusionNode<'r> {
     last: Option<FusionReport>,
     tally: BTreeMap<(String, &'static str), u64>,
     warm: bool,
+    watch: InputWatch,
+    /// Features, states, map in [`FusionNode::watch`].
+    watched: [InputId; 3],
 }
 
 impl<'r> FusionNode<'r> {
@@ -183,9 +190,29 @@ impl<'r> FusionNode<'r> {
         transport: &dyn Transport,
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
-        let features = transport.subscriber::<BevFeature>(&p.features_topic, &Qos::reliable(32))?;
-        let states = transport.subscriber::<AgentState>(&p.states_topic, &Qos::reliable(32))?;
-        let map_sub = transport.subscriber::<VectorMap>(&p.map_topic, &Qos::transient_local())?;
+        let (in_qos, map_qos) = (Qos::reliable(32), Qos::transient_local());
+        let features = transport.subscriber::<BevFeature>(&p.features_topic, &in_qos)?;
+        let states = transport.subscriber::<AgentState>(&p.states_topic, &in_qos)?;
+        let map_sub = transport.subscriber::<VectorMap>(&p.map_topic, &map_qos)?;
+        let now = Instant::now();
+        let mut watch = InputWatch::new(name);
+        let watched = [
+            watch.add(
+                &p.features_topic,
+                BevFeature::TYPE_NAME,
+                &in_qos,
+                &format!("the ego's own ({}) opens each step", p.agent_id),
+                now,
+            ),
+            watch.add(&p.states_topic, AgentState::TYPE_NAME, &in_qos, "", now),
+            watch.add(
+                &p.map_topic,
+                VectorMap::TYPE_NAME,
+                &map_qos,
+                "fusing without a map meanwhile",
+                now,
+            ),
+        ];
         let objects =
             transport.publisher::<PredictedObjects>(&p.objects_topic, &Qos::reliable(10))?;
         let markers = transport.publisher::<MarkerArray>(&p.markers_topic, &Qos::reliable(10))?;
@@ -208,6 +235,8 @@ impl<'r> FusionNode<'r> {
             last: None,
             tally: BTreeMap::new(),
             warm: false,
+            watch,
+            watched,
         })
     }
 
@@ -249,6 +278,7 @@ impl<'r> FusionNode<'r> {
     /// Only when a subscription fails for good; bad input is dropped and counted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
+        self.watch.poll(Instant::now());
         self.drain_side_inputs();
         let mut got = Vec::new();
         let drops = &mut self.drops;
@@ -266,6 +296,7 @@ impl<'r> FusionNode<'r> {
                 _ => drops.drop("transport", e),
             },
         );
+        self.watch.seen(self.watched[0], got.len(), Instant::now());
         // States are published before features: take the ones that came with these.
         self.drain_side_inputs();
         for m in got {
@@ -328,6 +359,9 @@ impl<'r> FusionNode<'r> {
             |m| maps.push(m.msg),
             |e| drops.drop("bad_map", e),
         );
+        let now = Instant::now();
+        self.watch.seen(self.watched[1], states.len(), now);
+        self.watch.seen(self.watched[2], maps.len(), now);
         for s in states {
             let p = &s.pose.position;
             if s.agent_id.is_empty() || ![p.x, p.y, p.z].iter().all(|v| v.is_finite()) {

@@ -13,7 +13,8 @@
 //!   executables (`src/bin/`), over an injected [`transport::Transport`] and
 //!   [`clock::Clock`], so tests run them in one process on the in-process transport;
 //!   [`convert`] holds their message conventions, [`drops`] their drop counters,
-//!   [`node`] what both share (errors, start-up, shutdown).
+//!   [`node`] what both share (errors, start-up, shutdown), [`watch`] the log line
+//!   naming an input that stays silent.
 //!
 //! See `nodes/README.md` for the QoS each backend honours, the iceoryx2 settings,
 //! DDS pacing and the test harness.
@@ -30,3 +31,4 @@ pub mod fusion;
 pub mod netns;
 pub mod node;
 pub mod transport;
+pub mod watch;

@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use v2xpnp_nodes::agent::{AgentNodeParams, CloudQos};
+use v2xpnp_nodes::agent::{AgentNodeParams, CloudQos, PoseSource, StaticPose};
 use v2xpnp_nodes::fusion::FusionNodeParams;
 use v2xpnp_nodes::transport::TransportKind as Transport;
 use v2xpnp_ros::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
@@ -119,7 +119,13 @@ fn check_agent(
         agent_index: index,
         points_topic: "lidar/points".into(),
         points_qos: CloudQos::Reliable,
+        intensity_max: 1.0,
+        pose_source: PoseSource::Odometry,
         odometry_topic: "localization/odometry".into(),
+        map_frame: "map".into(),
+        base_frame: String::new(),
+        tf_timeout_secs: 0.2,
+        static_pose: StaticPose::default(),
         features_topic: "/v2x/bev_features".into(),
         states_topic: "/v2x/agent_states".into(),
         step_hz: 2.0,

@@ -24,6 +24,7 @@ use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_msgs::visualization_msgs::{Marker, MarkerArray};
 use v2xpnp_nodes::agent::AgentNode;
 use v2xpnp_nodes::agent::AgentNodeParams;
+use v2xpnp_nodes::agent::{CloudQos, PoseSource, StaticPose};
 use v2xpnp_nodes::clock::ManualClock;
 use v2xpnp_nodes::fusion::FusionNode;
 use v2xpnp_nodes::fusion::FusionNodeParams;
@@ -104,24 +105,25 @@ fn fusion_params(ego: &Agent, mode: CollaborationMode) -> FusionNodeParams {
 
 /// A cloud of a few walls and boxes around the sensor, in `<agent>/lidar`.
 fn cloud(id: &str, stamp: i64, k: i64) -> PointCloud2 {
+    cloud_in(&format!("{id}/lidar"), stamp, k, 1.0)
+}
+
+/// The same cloud in `frame`, intensities in [0, `full_scale`] (a driver's range).
+fn cloud_in(frame: &str, stamp: i64, k: i64, full_scale: f32) -> PointCloud2 {
     let mut xyz = Vec::new();
     let mut intensity = Vec::new();
     for i in 0..3000 {
         let a = i as f32 * 0.0021 + k as f32 * 0.01;
         let r = 6.0 + (i % 37) as f32 * 0.9;
         xyz.push([r * a.cos(), r * a.sin(), -1.7 + (i % 11) as f32 * 0.15]);
-        intensity.push((i % 100) as f32 / 100.0);
+        intensity.push((i % 100) as f32 / 100.0 * full_scale);
     }
     let points = Points {
         xyz_m: xyz,
         intensity: Some(intensity),
         ..Points::default()
     };
-    write_points(
-        &points,
-        Header::new(Time::from_nanos(stamp), format!("{id}/lidar")),
-    )
-    .unwrap()
+    write_points(&points, Header::new(Time::from_nanos(stamp), frame)).unwrap()
 }
 
 fn odometry(a: &Agent, stamp: i64, k: i64) -> Odometry {
@@ -644,4 +646,367 @@ fn the_agent_drops_bad_input_with_a_reason_and_goes_on() {
     }
     assert_eq!(n, 3);
     let _ = PointField::FLOAT32;
+}
+
+fn transform(
+    parent: &str,
+    child: &str,
+    stamp: i64,
+    iso: &nalgebra::Isometry3<f64>,
+) -> TransformStamped {
+    TransformStamped {
+        header: Header::new(Time::from_nanos(stamp), parent),
+        child_frame_id: child.into(),
+        transform: v2xpnp_vocab::geometry::transform_of_iso(iso),
+    }
+}
+
+fn tilted(x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64) -> nalgebra::Isometry3<f64> {
+    v2xpnp_vocab::tf::iso_of_xyz_rpy([x, y, z], [roll, pitch, yaw]).unwrap()
+}
+
+/// One agent node on its own bus with the inputs' publishers.
+struct Solo<'r> {
+    node: AgentNode<'r>,
+    clouds: TypedPublisher<PointCloud2>,
+    tf: TypedPublisher<TFMessage>,
+    tf_static: TypedPublisher<TFMessage>,
+    features: TypedSubscriber<BevFeature>,
+    states: TypedSubscriber<AgentState>,
+    _bus: InprocTransport,
+}
+
+impl<'r> Solo<'r> {
+    fn new(rt: &'r Runtime, p: AgentNodeParams) -> Self {
+        let bus = InprocTransport::new();
+        let tf_static = bus
+            .publisher::<TFMessage>("/tf_static", &Qos::transient_local())
+            .unwrap();
+        let tf = bus
+            .publisher::<TFMessage>("/tf", &Qos::reliable(100))
+            .unwrap();
+        let clouds = bus
+            .publisher::<PointCloud2>(&p.points_topic, &Qos::sensor_data())
+            .unwrap();
+        let features = bus
+            .subscriber::<BevFeature>("/v2x/bev_features", &Qos::reliable(100))
+            .unwrap();
+        let states = bus
+            .subscriber::<AgentState>("/v2x/agent_states", &Qos::reliable(100))
+            .unwrap();
+        let name = format!("/{}/agent_node", p.agent_id);
+        let node = AgentNode::new(&name, p, rt, &bus, Box::new(ManualClock::new())).unwrap();
+        Self {
+            node,
+            clouds,
+            tf,
+            tf_static,
+            features,
+            states,
+            _bus: bus,
+        }
+    }
+
+    fn spin(&mut self) -> usize {
+        self.node.spin_once(Duration::ZERO).unwrap()
+    }
+}
+
+/// An RSU as deployed: a surveyed pose, no odometry, a driver publishing in its own
+/// frame (`os_sensor`, two /tf_static edges below `base_link`), 8-bit intensities.
+fn rsu_static_params() -> AgentNodeParams {
+    AgentNodeParams {
+        agent_id: "rsu1".into(),
+        agent_type: AgentType::Rsu,
+        agent_index: -1,
+        points_topic: "/rsu1/points".into(),
+        pose_source: PoseSource::Static,
+        static_pose: StaticPose {
+            x: 10.0,
+            y: -15.0,
+            z: 0.5,
+            yaw: 0.3,
+            ..StaticPose::default()
+        },
+        base_frame: "base_link".into(),
+        points_qos: CloudQos::SensorData,
+        intensity_max: 255.0,
+        history_frames: 2,
+        ..AgentNodeParams::default()
+    }
+}
+
+fn base_from_mount() -> nalgebra::Isometry3<f64> {
+    tilted(0.2, 0.0, 4.8, 0.0, 0.05, 0.0)
+}
+
+fn mount_from_sensor() -> nalgebra::Isometry3<f64> {
+    tilted(0.0, 0.1, 0.2, 0.0, 0.0, std::f64::consts::FRAC_PI_2)
+}
+
+fn values(f: &BevFeature) -> Vec<f32> {
+    feature::decode(f).unwrap().values
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// Runs two steps of the static RSU with clouds in `frame` whose intensities span
+/// [0, `full_scale`]; returns its features and states.
+fn run_static_rsu(
+    rt: &Runtime,
+    p: AgentNodeParams,
+    statics: Vec<TransformStamped>,
+    frame: &str,
+    full_scale: f32,
+) -> (Vec<BevFeature>, Vec<AgentState>, String) {
+    let mut s = Solo::new(rt, p);
+    s.tf_static
+        .publish(&TFMessage {
+            transforms: statics,
+        })
+        .unwrap();
+    for k in 0..2 {
+        let stamp = T0 + k * STEP;
+        s.clouds
+            .publish(&cloud_in(frame, stamp, k, full_scale))
+            .unwrap();
+        assert_eq!(s.spin(), 1, "step {k}: a static pose needs no wait");
+    }
+    let drops = s.node.drops().summary();
+    (
+        World::all(&mut s.features),
+        World::all(&mut s.states),
+        drops,
+    )
+}
+
+#[test]
+fn a_static_rsu_without_odometry_steps_on_a_driver_frame_via_tf_static() {
+    let rt = runtime();
+    let chain = vec![
+        transform("base_link", "os_mount", T0, &base_from_mount()),
+        transform("os_mount", "os_sensor", T0, &mount_from_sensor()),
+    ];
+    let (features, states, drops) =
+        run_static_rsu(&rt, rsu_static_params(), chain.clone(), "os_sensor", 255.0);
+    assert!(drops.is_empty(), "{drops}");
+    assert_eq!(features.len(), 2);
+    for f in &features {
+        assert_eq!(f.agent_id, "rsu1");
+        assert_eq!(f.header.frame_id, "base_link");
+        assert_eq!(f.agent_type, BevFeature::AGENT_RSU);
+        // The model frame: the surveyed pose, raised by 1.9 m.
+        assert!((f.pose.position.x - 10.0).abs() < 1e-9);
+        assert!((f.pose.position.y + 15.0).abs() < 1e-9);
+        assert!((f.pose.position.z - 2.4).abs() < 1e-9);
+        assert!((f.pose.orientation.yaw() - 0.3).abs() < 1e-9);
+    }
+    // The AgentState is the sensor's pose in map, through both /tf_static edges.
+    let map_from_base = tilted(10.0, -15.0, 0.5, 0.0, 0.0, 0.3);
+    let want = map_from_base * base_from_mount() * mount_from_sensor();
+    let got = v2xpnp_vocab::geometry::iso_of_pose(&states[0].pose).unwrap();
+    assert!((got.to_homogeneous() - want.to_homogeneous()).norm() < 1e-9);
+    assert_eq!(
+        states[0].twist,
+        Default::default(),
+        "a static agent stands still"
+    );
+
+    // The same clouds already in a frame one /tf_static edge below base_link, with
+    // intensities in [0, 1]: the same features (the chain and the scaling are exact
+    // up to float rounding).
+    let direct = vec![transform(
+        "base_link",
+        "rsu1/lidar",
+        T0,
+        &(base_from_mount() * mount_from_sensor()),
+    )];
+    let reference = AgentNodeParams {
+        intensity_max: 1.0,
+        ..rsu_static_params()
+    };
+    let (same, _, _) = run_static_rsu(&rt, reference.clone(), direct.clone(), "rsu1/lidar", 1.0);
+    for (a, b) in features.iter().zip(&same) {
+        let d = max_diff(&values(a), &values(b));
+        assert!(d < 1e-3, "features differ by {d}");
+    }
+    // Unscaled 8-bit intensities change the features: the parameter matters.
+    let (unscaled, _, _) = run_static_rsu(&rt, reference, direct, "rsu1/lidar", 255.0);
+    let d = max_diff(&values(&features[1]), &values(&unscaled[1]));
+    assert!(
+        d > 1e-2,
+        "unscaled intensities gave the same features ({d})"
+    );
+}
+
+#[test]
+fn a_cloud_in_an_unknown_frame_is_dropped_with_a_reason_and_later_ones_step() {
+    let rt = runtime();
+    let mut s = Solo::new(&rt, rsu_static_params());
+    s.tf_static
+        .publish(&TFMessage {
+            transforms: vec![
+                transform("base_link", "os_mount", T0, &base_from_mount()),
+                transform("os_mount", "os_sensor", T0, &mount_from_sensor()),
+                // Another tree: known, but not connected to base_link.
+                transform("other_base", "velodyne", T0, &base_from_mount()),
+            ],
+        })
+        .unwrap();
+    s.clouds.publish(&cloud_in("hesai", T0, 0, 255.0)).unwrap();
+    assert_eq!(s.spin(), 0);
+    assert_eq!(s.node.drops().count("no_tf_static"), 1);
+    s.clouds
+        .publish(&cloud_in("velodyne", T0 + 1, 0, 255.0))
+        .unwrap();
+    assert_eq!(s.spin(), 0);
+    assert_eq!(s.node.drops().count("no_tf_static"), 2);
+    s.clouds
+        .publish(&cloud_in("os_sensor", T0 + 2, 0, 255.0))
+        .unwrap();
+    assert_eq!(s.spin(), 1, "the grid point stayed open");
+    assert_eq!(s.node.drops().summary(), "no_tf_static=2");
+    assert_eq!(World::all(&mut s.features).len(), 1);
+}
+
+fn cav_tf_params(timeout_secs: f64) -> AgentNodeParams {
+    AgentNodeParams {
+        agent_id: "cav1".into(),
+        agent_index: 1,
+        points_topic: "/sensing/lidar/top/pointcloud".into(),
+        pose_source: PoseSource::Tf,
+        base_frame: "base_link".into(),
+        tf_timeout_secs: timeout_secs,
+        history_frames: 2,
+        ..AgentNodeParams::default()
+    }
+}
+
+/// `map -> odom` fixed, `odom -> base_link` moving at 8 m/s along x with yaw 0.2.
+fn odom_to_base(stamp: i64) -> TFMessage {
+    let x = 8.0 * (stamp - T0) as f64 * 1e-9;
+    TFMessage {
+        transforms: vec![transform(
+            "odom",
+            "base_link",
+            stamp,
+            &tilted(x, 0.0, 0.0, 0.0, 0.0, 0.2),
+        )],
+    }
+}
+
+#[test]
+fn an_agent_with_pose_source_tf_interpolates_map_to_base_link() {
+    let rt = runtime();
+    // A timeout no test machine reaches: waiting is decided by the samples only.
+    let mut s = Solo::new(&rt, cav_tf_params(600.0));
+    s.tf_static
+        .publish(&TFMessage {
+            transforms: vec![
+                transform(
+                    "base_link",
+                    "velodyne_top",
+                    T0,
+                    &tilted(1.0, 0.0, 1.9, 0.0, 0.0, 0.0),
+                ),
+                transform("map", "odom", T0, &tilted(100.0, 50.0, 0.0, 0.0, 0.0, 0.0)),
+            ],
+        })
+        .unwrap();
+    let ms = 1_000_000;
+    s.tf.publish(&odom_to_base(T0 - 150 * ms)).unwrap();
+    s.tf.publish(&odom_to_base(T0 - 50 * ms)).unwrap();
+    // The cloud at T0 has a sample before it only: it waits.
+    s.clouds
+        .publish(&cloud_in("velodyne_top", T0, 0, 1.0))
+        .unwrap();
+    assert_eq!(s.spin(), 0, "waits for a sample at or after the stamp");
+    s.tf.publish(&odom_to_base(T0 + 50 * ms)).unwrap();
+    assert_eq!(s.spin(), 1);
+    let f = World::all(&mut s.features);
+    assert_eq!(f.len(), 1);
+    // Interpolated at T0: odom x 0 -> map x 100.
+    assert!(
+        (f[0].pose.position.x - 100.0).abs() < 1e-9,
+        "{:?}",
+        f[0].pose
+    );
+    assert!((f[0].pose.position.y - 50.0).abs() < 1e-9);
+    assert!((f[0].pose.position.z - 1.9).abs() < 1e-9);
+    assert!((f[0].pose.orientation.yaw() - 0.2).abs() < 1e-9);
+    assert_eq!(f[0].header.frame_id, "base_link");
+    let st = World::all(&mut s.states);
+    assert!(
+        (st[0].twist.linear.x - 8.0 * 0.2f64.cos()).abs() < 1e-6,
+        "{:?}",
+        st[0].twist
+    );
+    assert!((st[0].twist.linear.y + 8.0 * 0.2f64.sin()).abs() < 1e-6);
+    assert!(
+        s.node.drops().counts().is_empty(),
+        "{}",
+        s.node.drops().summary()
+    );
+
+    // Next step: the samples around it already arrived.
+    for k in 1..=3 {
+        s.tf.publish(&odom_to_base(T0 + STEP + (2 * k - 3) * 50 * ms))
+            .unwrap();
+    }
+    s.clouds
+        .publish(&cloud_in("velodyne_top", T0 + STEP, 1, 1.0))
+        .unwrap();
+    assert_eq!(s.spin(), 1);
+    let f = World::all(&mut s.features);
+    assert!(
+        (f[0].pose.position.x - 104.0).abs() < 1e-9,
+        "{:?}",
+        f[0].pose
+    );
+}
+
+#[test]
+fn without_a_transform_near_the_stamp_the_tf_timeout_drops_the_cloud_with_a_reason() {
+    let rt = runtime();
+    let mut s = Solo::new(&rt, cav_tf_params(0.0));
+    s.tf_static
+        .publish(&TFMessage {
+            transforms: vec![
+                transform(
+                    "base_link",
+                    "velodyne_top",
+                    T0,
+                    &tilted(1.0, 0.0, 1.9, 0.0, 0.0, 0.0),
+                ),
+                transform("map", "odom", T0, &tilted(100.0, 50.0, 0.0, 0.0, 0.0, 0.0)),
+            ],
+        })
+        .unwrap();
+    // No map -> base_link at all.
+    s.clouds
+        .publish(&cloud_in("velodyne_top", T0, 0, 1.0))
+        .unwrap();
+    assert_eq!(s.spin(), 0);
+    assert_eq!(s.node.drops().count("no_tf"), 1);
+    // The newest sample 300 ms before the stamp: nothing brackets it.
+    s.tf.publish(&odom_to_base(T0 + STEP - 300_000_000))
+        .unwrap();
+    s.clouds
+        .publish(&cloud_in("velodyne_top", T0 + STEP, 1, 1.0))
+        .unwrap();
+    assert_eq!(s.spin(), 0);
+    assert_eq!(s.node.drops().count("no_tf"), 2);
+    // A sample at the stamp: the node goes on.
+    s.tf.publish(&odom_to_base(T0 + 2 * STEP)).unwrap();
+    s.clouds
+        .publish(&cloud_in("velodyne_top", T0 + 2 * STEP, 2, 1.0))
+        .unwrap();
+    assert_eq!(s.spin(), 1);
+    assert_eq!(s.node.drops().summary(), "no_tf=2");
 }

@@ -9,6 +9,8 @@
 //! - [`geometry`]: the model frame ([`Pose2`]: an agent's `base_link`, levelled,
 //!   raised by [`MODEL_FRAME_HEIGHT_M`]), clouds into it, [`wrap_angle`], and the
 //!   checked conversions between ROS poses / transforms and nalgebra isometries.
+//! - [`tf`]: the transform tree of `/tf` and `/tf_static` ([`tf::TfBuffer`]), looked
+//!   up at a stamp through the tree with moving edges interpolated by [`pose_at`].
 //! - [`fnv1a`]: the stable hash behind model ids and object UUIDs.
 //!
 //! Must not depend on: tch, a transport (iceoryx2, ros2-client), the bag or sim
@@ -16,6 +18,7 @@
 
 mod agent;
 pub mod geometry;
+pub mod tf;
 
 pub use agent::{AgentType, CollaborationMode, UnknownMode};
 pub use geometry::{

@@ -30,8 +30,13 @@ fn run() -> Result<(), NodeError> {
         &transport::TransportOptions::from_env(cfg.name())?,
     )?;
     let clock = clock::open(params.use_sim_time, &*t)?;
+    let pose = match p.pose_source {
+        agent::PoseSource::Odometry => p.odometry_topic.clone(),
+        agent::PoseSource::Tf => format!("tf {} -> {}", p.map_frame, p.base_frame()),
+        agent::PoseSource::Static => format!("static pose {:?}", p.static_pose),
+    };
     tracing::info!(
-        "{}: {} ({}) on {}, model {}, {} Hz, T = {}: {} + {} -> {}",
+        "{}: {} ({}) on {}, model {}, {} Hz, T = {}: {} ({:?}) + {} -> {}",
         cfg.fqn(),
         p.agent_id,
         p.agent_type,
@@ -40,7 +45,8 @@ fn run() -> Result<(), NodeError> {
         p.step_hz,
         p.history_frames,
         p.points_topic,
-        p.odometry_topic,
+        p.points_qos,
+        pose,
         p.features_topic
     );
     let mut node = AgentNode::new(&cfg.fqn(), p, &runtime, &*t, clock)?;
