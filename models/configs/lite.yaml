@@ -1,8 +1,9 @@
 # Real-time CPU variant (2 cores, 2 Hz steps): 0.8 m pillars over the same range,
 # two backbone blocks, 64 channels, windows up to 4, one map transformer layer.
 # Feature map 50 x 88 cells of 1.6 m. Training assigns centre-based anchor positives
-# (anchors.center_radius_m; inference does not read it). The config of the shipped
-# weights (models/weights/README.md: runs S1a-S6, made under the name lite2).
+# (anchors.center_radius_m; inference does not read it). Full pillars keep evenly
+# spaced points (pillars.sampling). The config of the shipped weights
+# (models/weights/README.md: runs S1a-S7, S1a-S6 made under the name lite2).
 name: lite
 grid:
   x_min_m: -70.4
@@ -17,6 +18,7 @@ pillars:
   max_points_per_pillar: 16
   max_pillars: 12000
   channels: 32
+  sampling: even
 backbone:
   layer_nums: [2, 3]
   layer_strides: [2, 2]
@@ -71,6 +73,11 @@ post:
   nms_iou: 0.15
   max_candidates: 1000
   max_detections: 200
+  # Platt scaling of the shipped weights' scores, fitted on validation (seeds 100 +
+  # 101, 16/32/64/128 beams, V2XPnP's detections; models/RESULTS.md).
+  score_calibration:
+    scale: 2.549
+    shift: 0.720
 loss:
   reg_weight: 2.0
   cls_weight: 1.0
