@@ -17,7 +17,11 @@
   ros__parameters:
     points_topic: lidar/points            # relative: /<agent>/lidar/points
     points_qos: reliable                  # or sensor_data (best effort, for drivers)
+    intensity_max: 1.0                    # the cloud's full-scale intensity (255.0: 8-bit drivers)
+    pose_source: odometry                 # or tf (map_frame -> base_frame) or static (static_pose)
     odometry_topic: localization/odometry # /<agent>/localization/odometry
+    map_frame: map
+    tf_timeout_secs: 0.2                  # pose_source tf: wait for a transform after the stamp
     step_hz: 2.0                          # one BevFeature per step (paper: 2 Hz)
     history_frames: 5                     # T: 2 s of history at 2 Hz, current included
 

@@ -290,6 +290,11 @@ fn every_launch_file_resolves_with_default_arguments() -> TestResult {
                     Transport::Iceoryx2,
                 )?;
             }
+            "vehicle.launch.yaml" => check_vehicle(&desc, vehicle_agent("cav1", 1))?,
+            "rsu.launch.yaml" => {
+                assert_eq!(got, ["rsu1/agent_node"]);
+                check_deployed_agent(&desc, "rsu1", &rsu_agent("rsu1", -1, StaticPose::default()))?;
+            }
             other => panic!("launch_yaml/{other} has no expectations in this test: add them"),
         }
         seen.push(name);
@@ -302,10 +307,197 @@ fn every_launch_file_resolves_with_default_arguments() -> TestResult {
             "fusion.launch.yaml",
             "i2i.launch.yaml",
             "ic.launch.yaml",
+            "rsu.launch.yaml",
             "v2v.launch.yaml",
-            "vc.launch.yaml"
+            "vc.launch.yaml",
+            "vehicle.launch.yaml"
         ]
     );
+    Ok(())
+}
+
+/// The agent node of `vehicle.launch.yaml` with its default arguments: Autoware's
+/// conventions (concatenated cloud, best effort, 8-bit intensity, tf pose, base_link).
+fn vehicle_agent(agent: &str, index: i64) -> AgentNodeParams {
+    AgentNodeParams {
+        agent_id: agent.into(),
+        agent_type: AgentType::Cav,
+        agent_index: index,
+        points_topic: "/sensing/lidar/concatenated/pointcloud".into(),
+        points_qos: CloudQos::SensorData,
+        intensity_max: 255.0,
+        pose_source: PoseSource::Tf,
+        odometry_topic: "/localization/kinematic_state".into(),
+        map_frame: "map".into(),
+        base_frame: "base_link".into(),
+        transport: Transport::Dds,
+        model_config: lite_config(),
+        weights: shipped_weights(),
+        ..AgentNodeParams::default()
+    }
+}
+
+/// The agent node of `rsu.launch.yaml`: a surveyed pose, the driver in its namespace.
+fn rsu_agent(agent: &str, index: i64, pose: StaticPose) -> AgentNodeParams {
+    AgentNodeParams {
+        agent_id: agent.into(),
+        agent_type: AgentType::Rsu,
+        agent_index: index,
+        points_topic: "lidar/points".into(),
+        points_qos: CloudQos::SensorData,
+        intensity_max: 255.0,
+        pose_source: PoseSource::Static,
+        static_pose: pose,
+        base_frame: format!("{agent}/base_link"),
+        transport: Transport::Dds,
+        model_config: lite_config(),
+        weights: shipped_weights(),
+        ..AgentNodeParams::default()
+    }
+}
+
+/// A deployed agent node: live data (no sim time), respawning, parameters `want`.
+fn check_deployed_agent(
+    desc: &LaunchDescription,
+    agent: &str,
+    want: &AgentNodeParams,
+) -> TestResult {
+    let p = process(desc, &format!("{agent}/agent_node"));
+    assert!(p.program.ends_with("agent_node"));
+    assert!(p.respawn && !p.required);
+    let cfg = node_config(p)?;
+    assert_eq!(cfg.fqn(), format!("/{agent}/agent_node"));
+    let params = cfg.typed::<AgentNodeParams>()?;
+    params.node.validate(&cfg.fqn())?;
+    assert!(!params.use_sim_time, "{agent}: live data, no sim time");
+    assert_eq!(&params.node, want);
+    Ok(())
+}
+
+fn check_vehicle(desc: &LaunchDescription, want: AgentNodeParams) -> TestResult {
+    let agent = want.agent_id.clone();
+    assert_eq!(
+        labels(desc),
+        [
+            format!("{agent}/agent_node"),
+            format!("{agent}/fusion_node")
+        ]
+    );
+    check_deployed_agent(desc, &agent, &want)?;
+    let cfg = node_config(process(desc, &format!("{agent}/fusion_node")))?;
+    let fusion = cfg.typed::<FusionNodeParams>()?;
+    fusion.node.validate(&cfg.fqn())?;
+    assert!(!fusion.use_sim_time);
+    assert_eq!(fusion.node.agent_id, agent);
+    assert_eq!(fusion.node.agent_index, want.agent_index);
+    assert_eq!(fusion.node.transport, Transport::Dds);
+    assert_eq!(
+        cfg.resolve_topic(&fusion.node.objects_topic)?,
+        format!("/{agent}/perception/objects")
+    );
+    Ok(())
+}
+
+#[test]
+fn deployment_files_take_driver_topics_frames_and_poses_as_arguments() -> TestResult {
+    let desc = load(
+        "vehicle.launch.yaml",
+        &[
+            ("agent", "cav2"),
+            ("agent_index", "2"),
+            ("mode", "v2v"),
+            ("points_topic", "/ouster/points"),
+            ("intensity_max", "65535"),
+            ("pose_source", "odometry"),
+            ("odometry_topic", "/cav2/odom"),
+            ("base_frame", "cav2/base_link"),
+            ("map_frame", "world"),
+            ("tf_timeout_secs", "0.5"),
+            ("points_qos", "best_effort"),
+        ],
+    )?;
+    check_vehicle(
+        &desc,
+        AgentNodeParams {
+            points_topic: "/ouster/points".into(),
+            intensity_max: 65535.0,
+            pose_source: PoseSource::Odometry,
+            odometry_topic: "/cav2/odom".into(),
+            base_frame: "cav2/base_link".into(),
+            map_frame: "world".into(),
+            tf_timeout_secs: 0.5,
+            ..vehicle_agent("cav2", 2)
+        },
+    )?;
+    let fusion = node_config(process(&desc, "cav2/fusion_node"))?.typed::<FusionNodeParams>()?;
+    assert_eq!(fusion.node.collaboration_mode, CollaborationMode::V2v);
+
+    let desc = load(
+        "rsu.launch.yaml",
+        &[
+            ("agent", "rsu2"),
+            ("agent_index", "-2"),
+            ("x", "412.25"),
+            ("y", "-87"),
+            ("z", "2.5"),
+            ("yaw", "1.5"),
+            ("pitch", "0.01"),
+            ("points_topic", "/ouster/points"),
+            ("points_qos", "reliable"),
+        ],
+    )?;
+    let pose = StaticPose {
+        x: 412.25,
+        y: -87.0,
+        z: 2.5,
+        yaw: 1.5,
+        pitch: 0.01,
+        roll: 0.0,
+    };
+    check_deployed_agent(
+        &desc,
+        "rsu2",
+        &AgentNodeParams {
+            points_topic: "/ouster/points".into(),
+            points_qos: CloudQos::Reliable,
+            ..rsu_agent("rsu2", -2, pose)
+        },
+    )?;
+    // The replay files keep what makes them deterministic: reliable clouds from the
+    // bag, odometry, the simulator's intensity range.
+    let desc = load("vc.launch.yaml", &[])?;
+    let cav2 = node_config(process(&desc, "cav2/agent_node"))?.typed::<AgentNodeParams>()?;
+    assert_eq!(cav2.node.points_qos, CloudQos::Reliable);
+    assert_eq!(cav2.node.pose_source, PoseSource::Odometry);
+    assert_eq!(cav2.node.intensity_max, 1.0);
+    assert_eq!(cav2.node.base_frame(), "cav2/base_link");
+
+    // A vehicle is a CAV: no static pose, no RSU index.
+    for (file, args, want) in [
+        (
+            "vehicle.launch.yaml",
+            &[("pose_source", "static")][..],
+            "not one of",
+        ),
+        (
+            "rsu.launch.yaml",
+            &[("points_qos", "fast")][..],
+            "not one of",
+        ),
+    ] {
+        let msg = load(file, args)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(msg.contains(want), "{file} {args:?}: {msg}");
+    }
+    let desc = load("vehicle.launch.yaml", &[("agent_index", "-3")])?;
+    let cfg = node_config(process(&desc, "cav1/agent_node"))?;
+    assert!(cfg
+        .typed::<AgentNodeParams>()?
+        .node
+        .validate(&cfg.fqn())
+        .is_err());
     Ok(())
 }
 
