@@ -96,3 +96,59 @@ fn isolated_namespace_passes_the_check() {
     assert_eq!(isolation.interfaces, ["lo"]);
     assert!(isolation.is_private(), "{isolation:?}");
 }
+
+/// The deployment files' cloud QoS: a best-effort (`sensor_data`) reader matches
+/// reliable and best-effort writers; a reliable reader matches only reliable ones
+/// (SPEC section 8), so the replays' `points_qos: reliable` needs `play --reliable`.
+#[test]
+fn a_best_effort_reader_matches_reliable_and_best_effort_writers() {
+    use v2xpnp_msgs::sensor_msgs::PointCloud2;
+    use v2xpnp_nodes::transport::TransportExt;
+    use v2xpnp_ros::Qos;
+    if !netns::isolate("a_best_effort_reader_matches_reliable_and_best_effort_writers") {
+        return;
+    }
+    let b = backend();
+    let (tw, tr) = ((b.make)(), (b.make)());
+    let reliable_writer = tw
+        .publisher::<PointCloud2>("/qos/reliable", &Qos::reliable(5))
+        .unwrap();
+    let best_effort_writer = tw
+        .publisher::<PointCloud2>("/qos/best_effort", &Qos::sensor_data())
+        .unwrap();
+    let mut driver_reader_r = tr
+        .subscriber::<PointCloud2>("/qos/reliable", &Qos::sensor_data())
+        .unwrap();
+    let mut driver_reader_b = tr
+        .subscriber::<PointCloud2>("/qos/best_effort", &Qos::sensor_data())
+        .unwrap();
+    let mut replay_reader = tr
+        .subscriber::<PointCloud2>("/qos/best_effort", &Qos::reliable(20))
+        .unwrap();
+    transport_suite::connect(&b, &[reliable_writer.raw()], &[&*driver_reader_r.raw()]);
+    transport_suite::connect(&b, &[best_effort_writer.raw()], &[&*driver_reader_b.raw()]);
+    let cloud = transport_suite::cloud(100, 7);
+    reliable_writer.publish(&cloud).unwrap();
+    let got = driver_reader_r
+        .recv_timeout(Duration::from_secs(5))
+        .unwrap()
+        .expect("a best-effort reader takes a reliable writer's cloud");
+    assert_eq!(got.msg, cloud);
+    // `matched_publishers` counts discovered writers whatever their QoS: what
+    // arrives tells. The best-effort reader takes the best-effort writer's clouds,
+    // the reliable reader on the same topic none.
+    for _ in 0..5 {
+        best_effort_writer.publish(&cloud).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let got = driver_reader_b
+        .recv_timeout(Duration::from_secs(5))
+        .unwrap();
+    assert_eq!(got.map(|g| g.msg), Some(cloud));
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        replay_reader.try_recv().unwrap().map(|g| g.msg.header),
+        None,
+        "a reliable reader took a best-effort writer's cloud"
+    );
+}
