@@ -20,9 +20,14 @@
 //!
 //! Writing them too: [`simbag`] turns a simulated scenario into the messages of such a
 //! bag (what `v2xpnp simulate` writes), [`opencood`] converts between bags and the
-//! OpenCOOD / V2X-Real dataset layout (`v2xpnp convert opencood`, `--format opencood`).
+//! OpenCOOD / V2X-Real dataset layout (`v2xpnp convert opencood`, `--format opencood`),
+//! [`lanelet2`] reads Lanelet2 maps (Autoware's OSM XML) into the vector map and
+//! [`mapfile`] loads a map from such a file or a bag and writes map bags
+//! (`v2xpnp map import`).
 //! Must not depend on: tch, any transport, the command line.
 
+pub mod lanelet2;
+pub mod mapfile;
 pub mod opencood;
 pub mod read;
 pub mod simbag;
