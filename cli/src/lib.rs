@@ -39,6 +39,9 @@ pub enum Command {
     /// Draw a bird's-eye view of one instant of a bag as a PNG (points, boxes, lanes,
     /// agents).
     Render(cmd::render::RenderArgs),
+    /// Vector maps from other tools (`map import FILE.osm --out MAP.mcap`: a Lanelet2
+    /// map as a map bag with one /map/vector message).
+    Map(cmd::map::MapArgs),
     /// The demo: run the agent and fusion nodes on the sample bag (or BAG), record
     /// their outputs, print the metrics against the ground truth and draw them.
     Demo(cmd::demo::DemoArgs),
@@ -65,6 +68,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Simulate(args) => cmd::simulate::run(args, out),
         Command::Convert(args) => cmd::convert::run(args, out),
         Command::Render(args) => cmd::render::run(args, out),
+        Command::Map(args) => cmd::map::run(args, out),
         Command::Demo(args) => cmd::demo::run(args, out),
         Command::Play(args) => cmd::play::run(args, out),
         Command::Record(args) => cmd::record::run(args, out),

@@ -1,7 +1,7 @@
 //! Map files: a vector map read from a Lanelet2 `.osm` file or from a bag, and written
 //! as a map bag (`v2xpnp map import`): an MCAP file with one `/map/vector` message,
-//! transient-local, at log time 0, which `v2xpnp play`, `v2xpnp render`, the map
-//! node (`map_node`) and [`load`] read like a scenario bag's map.
+//! transient-local, at log time 0, which `v2xpnp play`, the map node (`map_node`) and
+//! [`load`] read like a scenario bag's map.
 
 use std::path::Path;
 

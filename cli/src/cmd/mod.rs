@@ -5,6 +5,7 @@ pub mod convert;
 pub mod demo;
 pub mod eval;
 pub mod launch;
+pub mod map;
 pub mod play;
 pub mod record;
 pub mod render;
