@@ -15,6 +15,8 @@
 //!   [`convert`] holds their message conventions, [`drops`] their drop counters,
 //!   [`node`] what both share (errors, start-up, shutdown), [`watch`] the log line
 //!   naming an input that stays silent.
+//! - [`map`]: the logic of `map_node`, which serves the vector map from a file (a
+//!   Lanelet2 `.osm` map or a map bag) transient-local.
 //!
 //! See `nodes/README.md` for the QoS each backend honours, the iceoryx2 settings,
 //! DDS pacing and the test harness.
@@ -28,6 +30,7 @@ pub mod clock;
 pub mod convert;
 pub mod drops;
 pub mod fusion;
+pub mod map;
 pub mod netns;
 pub mod node;
 pub mod transport;

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use v2xpnp_nodes::agent::{AgentNodeParams, CloudQos, PoseSource, StaticPose};
 use v2xpnp_nodes::fusion::FusionNodeParams;
+use v2xpnp_nodes::map::MapNodeParams;
 use v2xpnp_nodes::transport::TransportKind as Transport;
 use v2xpnp_ros::launch::{self, LaunchDescription, LaunchOptions, ProcessSpec};
 use v2xpnp_ros::params::{NodeConfig, ParamFile};
@@ -258,6 +259,47 @@ fn check_mode(mode: &str, args: &[(&str, &str)], transport: Transport) -> TestRe
     Ok(())
 }
 
+/// `map.launch.yaml` with its default arguments: `map_node` serving the sample bag's
+/// map; `map_file:=` and `map_id:=` reach it.
+fn check_map(desc: &LaunchDescription) -> TestResult {
+    assert_eq!(labels(desc), ["map_node"]);
+    let p = process(desc, "map_node");
+    assert!(p.program.ends_with("map_node"), "{}", p.program.display());
+    let cfg = node_config(p)?;
+    assert_eq!(cfg.fqn(), "/map_node");
+    let params = cfg.typed::<MapNodeParams>()?;
+    params.node.validate(&cfg.fqn())?;
+    let sample = repo().join("bags/sample_vc.mcap");
+    assert_eq!(
+        params.node,
+        MapNodeParams {
+            map_file: sample.to_string_lossy().into_owned(),
+            ..MapNodeParams::default()
+        }
+    );
+    assert!(!params.node.load_map(&cfg.fqn())?.polylines.is_empty());
+    let desc = load(
+        "map.launch.yaml",
+        &[
+            ("map_file", "/maps/site.osm"),
+            ("map_id", "site"),
+            ("transport", "dds"),
+        ],
+    )?;
+    let cfg = node_config(process(&desc, "map_node"))?;
+    let node = cfg.typed::<MapNodeParams>()?.node;
+    assert_eq!(
+        node,
+        MapNodeParams {
+            map_file: "/maps/site.osm".into(),
+            map_topic: "/map/vector".into(),
+            map_id: "site".into(),
+            transport: Transport::Dds,
+        }
+    );
+    Ok(())
+}
+
 #[test]
 fn every_launch_file_resolves_with_default_arguments() -> TestResult {
     let mut seen = Vec::new();
@@ -295,6 +337,7 @@ fn every_launch_file_resolves_with_default_arguments() -> TestResult {
                 assert_eq!(got, ["rsu1/agent_node"]);
                 check_deployed_agent(&desc, "rsu1", &rsu_agent("rsu1", -1, StaticPose::default()))?;
             }
+            "map.launch.yaml" => check_map(&desc)?,
             other => panic!("launch_yaml/{other} has no expectations in this test: add them"),
         }
         seen.push(name);
@@ -307,6 +350,7 @@ fn every_launch_file_resolves_with_default_arguments() -> TestResult {
             "fusion.launch.yaml",
             "i2i.launch.yaml",
             "ic.launch.yaml",
+            "map.launch.yaml",
             "rsu.launch.yaml",
             "v2v.launch.yaml",
             "vc.launch.yaml",

@@ -100,7 +100,7 @@ use crate::params::ParamValue;
 pub const PACKAGES: &[&str] = &["v2xpnp", "v2xpnp_ros"];
 
 /// The executables of our package (looked up in [`LaunchOptions::bin_dirs`]).
-pub const PACKAGE_EXECUTABLES: &[&str] = &["agent_node", "fusion_node", "v2xpnp"];
+pub const PACKAGE_EXECUTABLES: &[&str] = &["agent_node", "fusion_node", "map_node", "v2xpnp"];
 
 /// Errors of reading and resolving a launch file.
 #[derive(Debug, thiserror::Error)]
