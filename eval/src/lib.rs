@@ -11,7 +11,9 @@
 //! - the evaluation range x in [-70, 70] m, y in [-40, 40] m around the ego
 //!   ([`range`]);
 //! - accumulation over frames and scenarios, the paper's table and the JSON report
-//!   ([`report`]).
+//!   ([`report`]);
+//! - stable object ids across steps (the fusion node's and `v2xpnp eval`'s tracker)
+//!   and identity switches per ground-truth track, CLEAR-MOT style ([`tracking`]).
 //!
 //! Each module's documentation states the exact definition, including the choices
 //! the paper leaves open. The crate is pure Rust: no tch, no transport.
@@ -50,6 +52,7 @@ pub mod object;
 pub mod prediction;
 pub mod range;
 pub mod report;
+pub mod tracking;
 
 pub use ap::{
     expected_calibration_error, ApAccumulator, PlattScaling, ReliabilityBin, AP_IOU_THRESHOLDS,
@@ -63,6 +66,7 @@ pub use report::{
     parse_json_report, Calibration, EvalConfig, EvalCounts, Evaluator, JsonReport, MethodInfo,
     MethodResult, Metrics, Report,
 };
+pub use tracking::{IdSwitches, Observation, TrackId, Tracker, TrackerConfig};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
