@@ -33,3 +33,5 @@
     markers_topic: perception/markers     # /<ego>/perception/markers
     comm_range_m: 50.0                    # peers farther than this are dropped
     max_delay_secs: 0.5                   # peer features older than this are dropped
+    track_gate_m: 2.5                     # a detection this close to an object's prediction keeps its id
+    track_max_missed: 2                   # steps an undetected object keeps its id (coasting)

@@ -4,8 +4,10 @@
 //!
 //! `PredictedObjects` as the fusion node writes them (frame `map`, stamp = the ego's
 //! feature stamp):
-//! - `object_id`: 16 bytes of two FNV-1a 64 hashes of `(ego id, stamp, index)`, with
-//!   the RFC 4122 version 8 / variant bits set: the same step gives the same ids.
+//! - `object_id`: the detection's track id from the fusion node's tracker
+//!   ([`v2xpnp_eval::tracking`]): stable from step to step while the object is
+//!   tracked, 16 bytes derived from `(ego id, track counter)` with the RFC 4122
+//!   version 8 / variant bits set, so a replay gives the same ids.
 //! - `existence_probability` = the detection score; one classification `CAR` with
 //!   that probability (the model detects the merged vehicle class).
 //! - `kinematics.initial_pose_with_covariance.pose`: the box centre and heading
@@ -16,6 +18,7 @@
 //!   travel; `confidence` = the score.
 //! - `shape`: `BOUNDING_BOX`, `dimensions` = (length, width, height).
 
+use v2xpnp_eval::tracking::{Observation, TrackId};
 use v2xpnp_models::runtime::Detection;
 use v2xpnp_msgs::autoware_perception_msgs::{
     ObjectClassification, PredictedObject, PredictedObjectKinematics, PredictedObjects,
@@ -26,22 +29,16 @@ use v2xpnp_msgs::geometry_msgs::{Point, Pose, Vector3};
 use v2xpnp_msgs::std_msgs::{ColorRGBA, Header};
 use v2xpnp_msgs::unique_identifier_msgs::UUID;
 use v2xpnp_msgs::visualization_msgs::{Marker, MarkerArray};
-use v2xpnp_vocab::{fnv1a, FNV_OFFSET};
 
-/// The object id of detection `index` of the ego `ego`'s step at `stamp_ns`.
-pub fn object_uuid(ego: &str, stamp_ns: i64, index: usize) -> UUID {
-    let mut key = Vec::with_capacity(ego.len() + 16);
-    key.extend_from_slice(ego.as_bytes());
-    key.extend_from_slice(&stamp_ns.to_le_bytes());
-    key.extend_from_slice(&(index as u64).to_le_bytes());
-    let a = fnv1a(FNV_OFFSET, &key);
-    let b = fnv1a(a ^ 0x9e37_79b9_7f4a_7c15, &key);
-    let mut uuid = [0u8; 16];
-    uuid[..8].copy_from_slice(&a.to_be_bytes());
-    uuid[8..].copy_from_slice(&b.to_be_bytes());
-    uuid[6] = (uuid[6] & 0x0f) | 0x80; // version 8 (custom)
-    uuid[8] = (uuid[8] & 0x3f) | 0x80; // RFC 4122 variant
-    UUID { uuid }
+/// What the tracker sees of the detections: BEV centres and predicted trajectories.
+pub fn observations(detections: &[Detection]) -> Vec<Observation<'_>> {
+    detections
+        .iter()
+        .map(|d| Observation {
+            center_m: [d.center_m[0], d.center_m[1]],
+            trajectory_m: &d.trajectory_m,
+        })
+        .collect()
 }
 
 /// Heading from `a` to `b`, or `fallback` when they (nearly) coincide.
@@ -54,11 +51,12 @@ fn heading(a: [f64; 2], b: [f64; 2], fallback: f64) -> f64 {
     }
 }
 
-/// The autoware objects of one fusion step (see the module docs).
+/// The autoware objects of one fusion step (see the module docs); `ids[i]` is
+/// detection `i`'s track id (all zeros where `ids` is short).
 pub fn predicted_objects(
     detections: &[Detection],
+    ids: &[TrackId],
     stamp_ns: i64,
-    ego: &str,
     future_period_secs: f64,
 ) -> PredictedObjects {
     let objects = detections
@@ -92,7 +90,9 @@ pub fn predicted_objects(
                 confidence: d.score,
             }];
             PredictedObject {
-                object_id: object_uuid(ego, stamp_ns, i),
+                object_id: UUID {
+                    uuid: ids.get(i).map_or([0; 16], |id| id.0),
+                },
                 existence_probability: d.score,
                 classification: vec![ObjectClassification {
                     label: ObjectClassification::CAR,
@@ -234,7 +234,8 @@ mod tests {
     #[test]
     fn objects_round_trip_to_detections() {
         let dets = vec![det(1.0, 0.9), det(-5.0, 0.4)];
-        let msg = predicted_objects(&dets, 1_700_000_000_500_000_000, "cav1", 0.5);
+        let ids = [TrackId::new("cav1", 3), TrackId::new("cav1", 0)];
+        let msg = predicted_objects(&dets, &ids, 1_700_000_000_500_000_000, 0.5);
         assert_eq!(msg.header.frame_id, "map");
         assert_eq!(msg.header.stamp.as_nanos(), 1_700_000_000_500_000_000);
         assert_eq!(msg.objects.len(), 2);
@@ -245,7 +246,8 @@ mod tests {
             o.kinematics.predicted_paths[0].time_step.as_nanos(),
             500_000_000
         );
-        assert_ne!(msg.objects[0].object_id, msg.objects[1].object_id);
+        assert_eq!(msg.objects[0].object_id.uuid, ids[0].0);
+        assert_eq!(msg.objects[1].object_id.uuid, ids[1].0);
         let back = detections_of(&msg);
         for (a, b) in dets.iter().zip(&back) {
             assert_eq!(a.center_m, b.center_m);
@@ -254,13 +256,9 @@ mod tests {
             assert_eq!(a.score, b.score);
             assert_eq!(a.trajectory_m, b.trajectory_m);
         }
-        let again = predicted_objects(&dets, 1_700_000_000_500_000_000, "cav1", 0.5);
-        assert_eq!(again, msg, "deterministic ids");
-        let other = predicted_objects(&dets, 1_700_000_001_000_000_000, "cav1", 0.5);
-        assert_ne!(other.objects[0].object_id, msg.objects[0].object_id);
-        let v = msg.objects[0].object_id.uuid;
-        assert_eq!(v[6] >> 4, 8);
-        assert_eq!(v[8] >> 6, 2);
+        let obs = observations(&dets);
+        assert_eq!(obs[1].center_m, [-5.0, 2.0]);
+        assert_eq!(obs[1].trajectory_m, &dets[1].trajectory_m[..]);
     }
 
     #[test]

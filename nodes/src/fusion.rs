@@ -24,6 +24,9 @@
 //!   `capacity` (beyond the model's `fusion.max_agents`, farthest first).
 //! - **Outputs**: `PredictedObjects` and `MarkerArray` in `map`, stamped `t`
 //!   ([`crate::convert`] has the field conventions), also when nothing is detected.
+//!   Object ids are stable across steps: a [`Tracker`] associates each step's
+//!   detections with the previous objects' predicted positions (`track_gate_m`,
+//!   `track_max_missed`; time going back resets it).
 //! - An input with nothing for 5 s is named in the log with its type and QoS
 //!   ([`InputWatch`]).
 //! - Bad input (an ego feature that does not decode, a feature of another model, an
@@ -44,10 +47,11 @@ use v2xpnp_msgs::visualization_msgs::MarkerArray;
 use v2xpnp_msgs::RosMessage;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
+use v2xpnp_eval::tracking::{Tracker, TrackerConfig};
 use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
-use crate::convert::{markers, predicted_objects};
+use crate::convert::{markers, observations, predicted_objects};
 use crate::drops::Drops;
 use crate::node::{check, check_agent, check_transport, drain, Result};
 use crate::transport::{
@@ -174,6 +178,8 @@ pub struct FusionNode<'r> {
     watch: InputWatch,
     /// Features, states, map in [`FusionNode::watch`].
     watched: [InputId; 3],
+    /// Stable object ids.
+    tracker: Tracker,
 }
 
 impl<'r> FusionNode<'r> {
@@ -216,6 +222,14 @@ impl<'r> FusionNode<'r> {
         let objects =
             transport.publisher::<PredictedObjects>(&p.objects_topic, &Qos::reliable(10))?;
         let markers = transport.publisher::<MarkerArray>(&p.markers_topic, &Qos::reliable(10))?;
+        let tracker = Tracker::new(
+            &p.agent_id,
+            TrackerConfig {
+                gate_m: p.track_gate_m,
+                max_missed: p.track_max_missed,
+                period_secs: runtime.cfg().head.future_period_secs,
+            },
+        );
         Ok(Self {
             p,
             runtime,
@@ -237,6 +251,7 @@ impl<'r> FusionNode<'r> {
             warm: false,
             watch,
             watched,
+            tracker,
         })
     }
 
@@ -693,7 +708,8 @@ impl<'r> FusionNode<'r> {
         };
         let t2 = Instant::now();
         let period = self.runtime.cfg().head.future_period_secs;
-        let objects = predicted_objects(&detections, t, &me, period);
+        let ids = self.tracker.step(t, &observations(&detections));
+        let objects = predicted_objects(&detections, &ids, t, period);
         let marks = markers(&detections, t);
         if let Err(e) = self.objects.publish(&objects) {
             self.drops.drop("publish", e);
@@ -753,6 +769,12 @@ pub struct FusionNodeParams {
     pub transport: TransportKind,
     /// `cpu`, `cuda` or `cuda:N`.
     pub device: String,
+    /// Largest distance between an object's predicted position and a detection that
+    /// keeps the object's id, in metres.
+    pub track_gate_m: f64,
+    /// Steps an object without a detection keeps its id (coasting on its
+    /// prediction).
+    pub track_max_missed: u32,
 }
 
 impl Default for FusionNodeParams {
@@ -773,6 +795,8 @@ impl Default for FusionNodeParams {
             weights: String::new(),
             transport: TransportKind::Iceoryx2,
             device: "cpu".into(),
+            track_gate_m: 2.5,
+            track_max_missed: 2,
         }
     }
 }
@@ -803,6 +827,11 @@ impl FusionNodeParams {
             self.max_delay_secs.is_finite() && self.max_delay_secs >= 0.0,
             node,
             || format!("`max_delay_secs` must be >= 0, got {}", self.max_delay_secs),
+        )?;
+        check(
+            self.track_gate_m.is_finite() && self.track_gate_m > 0.0,
+            node,
+            || format!("`track_gate_m` must be > 0, got {}", self.track_gate_m),
         )?;
         check(!self.model_config.is_empty(), node, || {
             "`model_config` must be set".into()

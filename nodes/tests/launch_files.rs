@@ -183,6 +183,8 @@ fn check_fusion(
         weights: shipped_weights(),
         transport,
         device: "cpu".into(),
+        track_gate_m: 2.5,
+        track_max_missed: 2,
     };
     assert_eq!(params.node, want);
     assert_eq!(

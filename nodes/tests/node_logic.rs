@@ -180,6 +180,8 @@ struct World<'r> {
     features: TypedSubscriber<BevFeature>,
     states: TypedSubscriber<AgentState>,
     _tf: TypedPublisher<TFMessage>,
+    /// Every step the same clouds and poses (those of step 0).
+    frozen: bool,
 }
 
 impl<'r> World<'r> {
@@ -255,6 +257,7 @@ impl<'r> World<'r> {
             features,
             states,
             _tf: tf,
+            frozen: false,
         }
     }
 
@@ -265,7 +268,7 @@ impl<'r> World<'r> {
             let stamp = T0 + k * STEP + sub * 100_000_000;
             self.clock.set(stamp);
             for i in &self.inputs {
-                let kk = k * 5 + sub;
+                let kk = if self.frozen { 0 } else { k * 5 + sub };
                 i.odometry.publish(&odometry(&i.agent, stamp, kk)).unwrap();
                 i.clouds.publish(&cloud(i.agent.id, stamp, kk)).unwrap();
             }
@@ -398,6 +401,52 @@ fn the_same_input_gives_the_same_outputs() {
     assert!(a.0 == b.0, "objects differ between two runs");
     assert!(a.1 == b.1, "markers differ between two runs");
     assert!(a.2 == b.2, "features differ between two runs");
+}
+
+#[test]
+fn object_ids_are_stable_while_the_scene_stays_the_same() {
+    // The untrained network's boxes (its trajectories are noise, 5-25 m per step:
+    // the tracker's last-position match keeps these ids).
+    let rt = runtime();
+    // Nothing moves: once the history is full, every step sees the same scene.
+    let agents = vec![
+        cav("cav1", 1, 0.0, 0.0, 0.0),
+        cav("cav2", 2, 20.0, 5.0, 0.0),
+        rsu("rsu1", -1, 10.0, -15.0),
+    ];
+    let mut w = World::new(
+        &rt,
+        &agents,
+        &agents[0],
+        fusion_params(&agents[0], CollaborationMode::Vc),
+    );
+    w.frozen = true;
+    for k in 0..6 {
+        w.step(k);
+    }
+    let objects = World::all(&mut w.objects);
+    assert_eq!(objects.len(), 6);
+    let ids = |o: &PredictedObjects| -> Vec<[u8; 16]> {
+        o.objects.iter().map(|x| x.object_id.uuid).collect()
+    };
+    let (a, b) = (&objects[4], &objects[5]);
+    assert!(
+        !a.objects.is_empty(),
+        "the untrained network detects something"
+    );
+    assert_eq!(a.objects.len(), b.objects.len());
+    for (x, y) in a.objects.iter().zip(&b.objects) {
+        assert_eq!(
+            x.kinematics.initial_pose_with_covariance.pose,
+            y.kinematics.initial_pose_with_covariance.pose,
+            "the same scene, the same boxes"
+        );
+    }
+    assert_eq!(ids(a), ids(b), "the same objects keep their ids");
+    let mut unique = ids(b);
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), b.objects.len(), "one id per object");
 }
 
 #[test]
