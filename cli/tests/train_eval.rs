@@ -289,6 +289,16 @@ fn eval_scores_against_what_the_ego_sees_and_writes_the_calibration() {
         ])
         .unwrap();
         assert!(text.contains("Score calibration"), "{text}");
+        // The fusion node's tracker over the same steps, and ids new every step.
+        assert!(text.contains("Identity switches (CLEAR-MOT"), "{text}");
+        let row = text
+            .lines()
+            .find(|l| l.starts_with("| VC | no_fusion |") && l.matches('|').count() == 10)
+            .unwrap_or_else(|| panic!("no identity-switch row: {text}"));
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        let (tracked, per_step): (u64, u64) =
+            (cells[5].parse().unwrap(), cells[8].parse().unwrap());
+        assert!(tracked <= per_step, "{row}");
         let cal: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let c = &cal["vc"]["no_fusion"];

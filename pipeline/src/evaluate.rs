@@ -13,6 +13,9 @@
 //! Participants: the ego of the mode ([`crate::scene::participants`]) and the peers the mode
 //! allows within the communication range at the step (the fusion node's rule).
 //! Steps: every 0.5 s with a full history of `T` frames.
+//!
+//! Each method's steps also go through the fusion node's tracker: identity switches
+//! per ground-truth track ([`crate::tracking`]).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -36,6 +39,7 @@ use v2xpnp_vocab::CollaborationMode;
 
 use crate::scene::{agent_type, map_polylines, participants, ModelSweep};
 use crate::scoring::{score_steps_visible, ScoredStep, Visibility};
+use crate::tracking::{track_steps, TrackScore};
 
 /// The methods of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -116,6 +120,9 @@ pub struct EvalOptions {
     pub eval_config: EvalConfig,
     /// Ground truth scored against: seen by the mode's agents, or by the ego alone.
     pub visibility: Visibility,
+    /// The tracker the identity switches are measured with (the fusion node's
+    /// `track_gate_m`, `track_max_missed`; `period_secs` the model's).
+    pub tracker: v2xpnp_eval::TrackerConfig,
     /// Hide the progress bar.
     pub quiet: bool,
 }
@@ -547,6 +554,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     );
     let mut evals: HashMap<(CollaborationMode, Method), Evaluator> = HashMap::new();
     let mut links: HashMap<(CollaborationMode, Method), LinkBytes> = HashMap::new();
+    let mut tracks: HashMap<(CollaborationMode, Method), TrackScore> = HashMap::new();
     for bag in &bags {
         let map = bag.map.as_ref().map(map_polylines);
         let mut main_cache = FrameCache::new(&main, bag);
@@ -563,6 +571,16 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                 };
                 let link = links.entry((mode, method)).or_default();
                 let steps = run_method(method, cache, mode, map.as_deref(), &pb, link)?;
+                tracks
+                    .entry((mode, method))
+                    .or_default()
+                    .merge(&track_steps(
+                        bag,
+                        &steps,
+                        mode,
+                        opts.visibility,
+                        opts.tracker,
+                    )?);
                 evals
                     .entry((mode, method))
                     .or_insert_with(|| Evaluator::new(opts.eval_config.clone()))
@@ -588,8 +606,12 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     }
     pb.finish_and_clear();
     let mut bytes = Vec::new();
+    let mut id_switches = Vec::new();
     for &mode in &opts.modes {
         for &method in &opts.methods {
+            if let Some(t) = tracks.get(&(mode, method)) {
+                id_switches.push((mode, method.key().to_string(), t.clone()));
+            }
             bytes.push((
                 mode,
                 method.key().to_string(),
@@ -601,6 +623,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
         report,
         bytes,
         calibration,
+        id_switches,
     })
 }
 
@@ -613,6 +636,9 @@ pub struct Evaluation {
     pub bytes: Vec<(CollaborationMode, String, LinkBytes)>,
     /// Score reliability and duplicates per mode and method.
     pub calibration: Vec<(CollaborationMode, String, v2xpnp_eval::Calibration)>,
+    /// Identity switches per mode and method, with the tracker and with new ids
+    /// every step.
+    pub id_switches: Vec<(CollaborationMode, String, TrackScore)>,
 }
 
 impl Evaluation {
@@ -650,6 +676,31 @@ impl Evaluation {
                 .insert(method.as_str(), c);
         }
         Ok(serde_json::to_string_pretty(&map)?)
+    }
+
+    /// A Markdown table of the identity switches: per 100 ground-truth tracks and per
+    /// repeated match (a ground-truth object matched again after its first match),
+    /// with the tracker's ids and with new ids every step.
+    pub fn id_switches_table(&self) -> String {
+        let mut out = String::from(
+            "| Mode | Method | GT tracks | matched GT boxes | ID switches | per 100 GT tracks | per repeated match | per-step ids: switches | per 100 GT tracks |\n|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+        );
+        let pct = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
+        for (mode, method, t) in &self.id_switches {
+            out.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {}% | {} | {} |\n",
+                mode.label(),
+                method,
+                t.tracked.tracks,
+                t.tracked.matches,
+                t.tracked.switches,
+                pct(t.tracked.per_100_tracks()),
+                pct(t.tracked.switch_rate()),
+                t.per_step.switches,
+                pct(t.per_step.per_100_tracks()),
+            ));
+        }
+        out
     }
 
     /// A Markdown table of the bytes each peer sends per step.

@@ -8,6 +8,8 @@
 //! - [`evaluate`]: the methods behind `v2xpnp eval`.
 //! - [`protocol`]: the disjoint train / validation / test seeds.
 //! - [`stream`]: training sweeps straight from the simulator (no bags).
+//! - [`tracking`]: identity switches of the fusion node's tracker against ground
+//!   truth.
 //!
 //! Owns what turns scenario bags into model inputs, scores and trained weights.
 //! Must not depend on: a transport or the nodes (it runs offline).
@@ -17,4 +19,5 @@ pub mod protocol;
 pub mod scene;
 pub mod scoring;
 pub mod stream;
+pub mod tracking;
 pub mod train;

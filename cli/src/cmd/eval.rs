@@ -1,7 +1,9 @@
 //! `v2xpnp eval --data BAG... --mode vc --methods no_fusion,late,early,fcooper,v2xpnp
 //! --json OUT.json`: the methods of [`v2xpnp_pipeline::evaluate`] with the shipped
 //! weights and config as defaults; prints the paper's table and writes
-//! `mode -> method -> {"ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"}`.
+//! `mode -> method -> {"ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"}`; also
+//! prints each method's identity switches under the fusion node's tracker
+//! (`--track-gate-m`, `--track-max-missed`: [`v2xpnp_pipeline::tracking`]).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -89,6 +91,14 @@ pub struct EvalArgs {
     /// `scripts/plot_reliability.py`. Choose thresholds on validation seeds only.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// The tracker's gate for the identity switches, metres (the fusion node's
+    /// `track_gate_m`).
+    #[arg(long, default_value_t = 2.5)]
+    pub track_gate_m: f64,
+    /// Steps the tracker keeps an undetected object (the fusion node's
+    /// `track_max_missed`).
+    #[arg(long, default_value_t = 2)]
+    pub track_max_missed: u32,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -140,7 +150,13 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         "ego" => Visibility::Ego,
         other => bail!("--gt {other}: expected mode or ego"),
     };
+    let tracker = v2xpnp_eval::TrackerConfig {
+        gate_m: args.track_gate_m,
+        max_missed: args.track_max_missed,
+        period_secs: model.head.future_period_secs,
+    };
     let opts = EvalOptions {
+        tracker,
         visibility,
         model,
         weights,
@@ -167,6 +183,13 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         out,
         "\nScore calibration (IoU 0.5) and duplicates:\n\n{}",
         evaluation.calibration_table()
+    )?;
+    writeln!(
+        out,
+        "\nIdentity switches (CLEAR-MOT, centre distance 2 m; gate {} m, {} missed steps):\n\n{}",
+        args.track_gate_m,
+        args.track_max_missed,
+        evaluation.id_switches_table()
     )?;
     if let Some(path) = &args.calibration {
         std::fs::write(path, evaluation.calibration_json()?)
