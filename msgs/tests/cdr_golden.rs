@@ -709,3 +709,84 @@ fn every_definition_is_well_formed() {
         assert!(!seen.contains(&own), "{}: lists itself", t.type_name);
     }
 }
+
+#[test]
+fn diagnostic_array_strings_and_byte_level() {
+    use v2xpnp_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+    let value = DiagnosticArray {
+        header: Header {
+            stamp: Time { sec: 1, nanosec: 2 },
+            frame_id: String::new(),
+        },
+        status: vec![DiagnosticStatus {
+            level: DiagnosticStatus::WARN,
+            name: "n".into(),
+            message: String::new(),
+            hardware_id: "cav1".into(),
+            values: vec![KeyValue {
+                key: "k".into(),
+                value: "v1".into(),
+            }],
+        }],
+    };
+    let parts: &[&[u8]] = &[
+        &LE,
+        &[0x01, 0x00, 0x00, 0x00], //  0 header.stamp.sec 1
+        &[0x02, 0x00, 0x00, 0x00], //  4 header.stamp.nanosec 2
+        &[0x01, 0x00, 0x00, 0x00], //  8 header.frame_id length: NUL only
+        &[0x00],                   // 12 frame_id ""
+        &[0x00, 0x00, 0x00],       // 13 padding to 4
+        &[0x01, 0x00, 0x00, 0x00], // 16 status: count 1
+        &[0x01],                   // 20 status[0].level: byte WARN
+        &[0x00, 0x00, 0x00],       // 21 padding to 4
+        &[0x02, 0x00, 0x00, 0x00], // 24 name length: 1 + NUL
+        b"n\0",                    // 28 name
+        &[0x00, 0x00],             // 30 padding to 4
+        &[0x01, 0x00, 0x00, 0x00], // 32 message length: NUL only
+        &[0x00],                   // 36 message ""
+        &[0x00, 0x00, 0x00],       // 37 padding to 4
+        &[0x05, 0x00, 0x00, 0x00], // 40 hardware_id length: 4 + NUL
+        b"cav1\0",                 // 44 hardware_id
+        &[0x00, 0x00, 0x00],       // 49 padding to 4
+        &[0x01, 0x00, 0x00, 0x00], // 52 values: count 1
+        &[0x02, 0x00, 0x00, 0x00], // 56 values[0].key length: 1 + NUL
+        b"k\0",                    // 60 key
+        &[0x00, 0x00],             // 62 padding to 4
+        &[0x03, 0x00, 0x00, 0x00], // 64 values[0].value length: 2 + NUL
+        b"v1\0",                   // 68 value; 71 bytes in all
+    ];
+    golden(&value, &parts.concat());
+    assert_eq!(
+        (
+            DiagnosticStatus::OK,
+            DiagnosticStatus::WARN,
+            DiagnosticStatus::ERROR,
+            DiagnosticStatus::STALE
+        ),
+        (0, 1, 2, 3)
+    );
+    assert_eq!(
+        DiagnosticArray::TYPE_NAME,
+        "diagnostic_msgs/msg/DiagnosticArray"
+    );
+}
+
+#[test]
+fn float64_stamped_is_time_then_an_aligned_float64() {
+    use v2xpnp_msgs::tier4_debug_msgs::Float64Stamped;
+    let parts: &[&[u8]] = &[
+        &LE,
+        &[0x01, 0x00, 0x00, 0x00], //  0 stamp.sec 1
+        &[0x02, 0x00, 0x00, 0x00], //  4 stamp.nanosec 2
+        &F64_1_5,                  //  8 data (already 8-aligned); 16 bytes in all
+    ];
+    let value = Float64Stamped {
+        stamp: Time { sec: 1, nanosec: 2 },
+        data: 1.5,
+    };
+    golden(&value, &parts.concat());
+    assert_eq!(
+        Float64Stamped::DDS_TYPE_NAME,
+        "tier4_debug_msgs::msg::dds_::Float64Stamped_"
+    );
+}

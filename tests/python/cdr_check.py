@@ -51,6 +51,7 @@ STANDARD = {
     "rosgraph_msgs",
     "visualization_msgs",
     "unique_identifier_msgs",
+    "diagnostic_msgs",
 }
 
 INTS = {"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32",
