@@ -36,6 +36,8 @@
 //!   much, clears the history and the step grid instead.
 //! - **Silent inputs**: an input with nothing for 5 s is named in the log with its
 //!   type and QoS ([`InputWatch`]).
+//! - **Diagnostics** ([`crate::diagnostics`]): `/diagnostics` once a second (the
+//!   clouds are the main input), the step's time on `processing_time_topic`.
 
 use std::collections::{BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -63,6 +65,7 @@ use v2xpnp_vocab::{
 };
 
 use crate::clock::{Clock, JUMP_BACK_NS};
+use crate::diagnostics::{self, Diagnostics};
 use crate::drops::Drops;
 use crate::node::{check, check_agent, check_transport, drain, Result};
 use crate::transport::{
@@ -103,6 +106,8 @@ pub fn resolve_topics(cfg: &NodeConfig, p: &mut AgentNodeParams) -> Result<()> {
         &mut p.odometry_topic,
         &mut p.features_topic,
         &mut p.states_topic,
+        &mut p.diagnostics_topic,
+        &mut p.processing_time_topic,
     ] {
         *t = cfg.resolve_topic(t)?;
     }
@@ -220,6 +225,7 @@ pub struct AgentNode<'r> {
     drops: Drops,
     stats: AgentStats,
     last_timing: Option<AgentStepTiming>,
+    diag: Diagnostics,
 }
 
 impl<'r> AgentNode<'r> {
@@ -254,6 +260,14 @@ impl<'r> AgentNode<'r> {
         let features = transport.publisher::<BevFeature>(&p.features_topic, &Qos::reliable(10))?;
         let states = transport.publisher::<AgentState>(&p.states_topic, &Qos::reliable(10))?;
         let period_ns = (1e9 / p.step_hz).round() as i64;
+        let diag = Diagnostics::new(
+            transport,
+            name,
+            &p.agent_id,
+            p.step_budget_ms(),
+            &p.diagnostics_topic,
+            &p.processing_time_topic,
+        )?;
         let base_frame = p.base_frame();
         let now = Instant::now();
         let mut watch = InputWatch::new(name);
@@ -319,6 +333,7 @@ impl<'r> AgentNode<'r> {
             drops: Drops::new(name),
             stats: AgentStats::default(),
             last_timing: None,
+            diag,
         })
     }
 
@@ -346,6 +361,9 @@ impl<'r> AgentNode<'r> {
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
         self.watch.poll(Instant::now());
+        if self.diag.due(Instant::now()) {
+            self.publish_diagnostics();
+        }
         self.drain_side_inputs();
         let mut clouds = Vec::new();
         let drops = &mut self.drops;
@@ -376,6 +394,27 @@ impl<'r> AgentNode<'r> {
         }
         self.try_finish_pending(false);
         Ok((self.stats.steps - before) as usize)
+    }
+
+    /// Publishes the `/diagnostics` status now ([`AgentNode::spin_once`] does once a
+    /// second), and returns it.
+    pub fn publish_diagnostics(&mut self) -> v2xpnp_msgs::diagnostic_msgs::DiagnosticStatus {
+        let now = Instant::now();
+        let inputs = diagnostics::Inputs {
+            watch: &self.watch,
+            main: self.watched.clouds,
+            drops: &self.drops,
+            expected: &[],
+        };
+        let status = self.diag.status(now, inputs, Vec::new());
+        let stamp = self
+            .clock
+            .now_ns()
+            .unwrap_or_else(|| crate::transport::now_ns() as i64);
+        if let Err(e) = self.diag.publish(now, stamp, status.clone()) {
+            self.drops.drop("publish", e);
+        }
+        status
     }
 
     /// Runs until `stop` is set.
@@ -835,6 +874,9 @@ impl<'r> AgentNode<'r> {
         if let Some(t) = &self.last_timing {
             t.log(&self.p.agent_id);
         }
+        if let Err(e) = self.diag.step(stamp, p.parse + (t3 - t0)) {
+            self.drops.drop("publish", e);
+        }
     }
 }
 
@@ -975,6 +1017,14 @@ pub struct AgentNodeParams {
     pub transport: TransportKind,
     /// `cpu`, `cuda` or `cuda:N`.
     pub device: String,
+    /// A step (parse, inference, serialization, publish) longer than this is a
+    /// `WARN` on `/diagnostics` (ms); 0: one step period (`1000 / step_hz`).
+    pub step_budget_ms: f64,
+    /// diagnostic_msgs/DiagnosticArray output, once a second.
+    pub diagnostics_topic: String,
+    /// tier4_debug_msgs/Float64Stamped output, each step's time in ms (private to
+    /// the node: `/cav1/agent_node/debug/processing_time_ms`).
+    pub processing_time_topic: String,
 }
 
 impl Default for AgentNodeParams {
@@ -1000,11 +1050,23 @@ impl Default for AgentNodeParams {
             weights: String::new(),
             transport: TransportKind::Iceoryx2,
             device: "cpu".into(),
+            step_budget_ms: 0.0,
+            diagnostics_topic: topics::DIAGNOSTICS.into(),
+            processing_time_topic: topics::PROCESSING_TIME.into(),
         }
     }
 }
 
 impl AgentNodeParams {
+    /// The step-time budget (ms): `step_budget_ms`, or one step period when it is 0.
+    pub fn step_budget_ms(&self) -> f64 {
+        if self.step_budget_ms > 0.0 {
+            self.step_budget_ms
+        } else {
+            1e3 / self.step_hz
+        }
+    }
+
     /// Checks what types alone cannot: the id is set, the index sign fits the type,
     /// rates and counts are positive.
     ///
@@ -1048,6 +1110,16 @@ impl AgentNodeParams {
         check(self.static_pose.isometry().is_some(), node, || {
             format!("`static_pose` must be finite, got {:?}", self.static_pose)
         })?;
+        check(
+            self.step_budget_ms.is_finite() && self.step_budget_ms >= 0.0,
+            node,
+            || {
+                format!(
+                    "`step_budget_ms` must be >= 0 (0: one step period), got {}",
+                    self.step_budget_ms
+                )
+            },
+        )?;
         check_transport(node, self.transport)
     }
 

@@ -29,6 +29,10 @@
 //!   `track_max_missed`; time going back resets it).
 //! - An input with nothing for 5 s is named in the log with its type and QoS
 //!   ([`InputWatch`]).
+//! - **Diagnostics** ([`crate::diagnostics`]): `/diagnostics` once a second (the
+//!   features are the main input; the peer selection's drops are expected), with
+//!   `peers_fused_last_step` and `peers_known`; each step's time on
+//!   `processing_time_topic`.
 //! - Bad input (an ego feature that does not decode, a feature of another model, an
 //!   invalid map) is dropped and counted; the node keeps running.
 
@@ -52,6 +56,7 @@ use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::convert::{markers, observations, predicted_objects};
+use crate::diagnostics::{self, kv, Diagnostics};
 use crate::drops::Drops;
 use crate::node::{check, check_agent, check_transport, drain, Result};
 use crate::transport::{
@@ -80,6 +85,8 @@ pub fn resolve_topics(cfg: &NodeConfig, p: &mut FusionNodeParams) -> Result<()> 
         &mut p.map_topic,
         &mut p.objects_topic,
         &mut p.markers_topic,
+        &mut p.diagnostics_topic,
+        &mut p.processing_time_topic,
     ] {
         *t = cfg.resolve_topic(t)?;
     }
@@ -178,6 +185,7 @@ pub struct FusionNode<'r> {
     watch: InputWatch,
     /// Features, states, map in [`FusionNode::watch`].
     watched: [InputId; 3],
+    diag: Diagnostics,
     /// Stable object ids.
     tracker: Tracker,
 }
@@ -222,6 +230,14 @@ impl<'r> FusionNode<'r> {
         let objects =
             transport.publisher::<PredictedObjects>(&p.objects_topic, &Qos::reliable(10))?;
         let markers = transport.publisher::<MarkerArray>(&p.markers_topic, &Qos::reliable(10))?;
+        let diag = Diagnostics::new(
+            transport,
+            name,
+            &p.agent_id,
+            p.step_budget_ms,
+            &p.diagnostics_topic,
+            &p.processing_time_topic,
+        )?;
         let tracker = Tracker::new(
             &p.agent_id,
             TrackerConfig {
@@ -251,6 +267,7 @@ impl<'r> FusionNode<'r> {
             warm: false,
             watch,
             watched,
+            diag,
             tracker,
         })
     }
@@ -294,6 +311,9 @@ impl<'r> FusionNode<'r> {
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
         self.watch.poll(Instant::now());
+        if self.diag.due(Instant::now()) {
+            self.publish_diagnostics();
+        }
         self.drain_side_inputs();
         let mut got = Vec::new();
         let drops = &mut self.drops;
@@ -328,6 +348,44 @@ impl<'r> FusionNode<'r> {
             self.fuse_pending();
         }
         Ok((self.stats.steps - before) as usize)
+    }
+
+    /// Publishes the `/diagnostics` status now ([`FusionNode::spin_once`] does once a
+    /// second), and returns it.
+    pub fn publish_diagnostics(&mut self) -> v2xpnp_msgs::diagnostic_msgs::DiagnosticStatus {
+        const PEER_SELECTION: &[&str] = &["mode", "stale", "future", "out_of_range", "capacity"];
+        let now = Instant::now();
+        let fused = self.last.as_ref().map_or(&[][..], |r| &r.fused[..]);
+        let mut known: Vec<&str> = self
+            .peers
+            .keys()
+            .chain(self.peer_states.keys())
+            .map(String::as_str)
+            .filter(|id| *id != self.p.agent_id)
+            .collect();
+        known.sort_unstable();
+        known.dedup();
+        let extra = vec![
+            kv("peers_fused_last_step", fused.len()),
+            kv("peers_fused", fused.join(",")),
+            kv("peers_known", known.len()),
+            kv("peers_known_ids", known.join(",")),
+        ];
+        let inputs = diagnostics::Inputs {
+            watch: &self.watch,
+            main: self.watched[0],
+            drops: &self.drops,
+            expected: PEER_SELECTION,
+        };
+        let status = self.diag.status(now, inputs, extra);
+        let stamp = self
+            .clock
+            .now_ns()
+            .unwrap_or_else(|| crate::transport::now_ns() as i64);
+        if let Err(e) = self.diag.publish(now, stamp, status.clone()) {
+            self.drops.drop("publish", e);
+        }
+        status
     }
 
     /// Fuses the pending step, if any, with what has arrived (at shutdown, in tests).
@@ -726,6 +784,9 @@ impl<'r> FusionNode<'r> {
         report.publish = t3 - t2;
         report.published_wall_ns = crate::transport::now_ns();
         report.log(&self.p.agent_id);
+        if let Err(e) = self.diag.step(t, t3 - t0) {
+            self.drops.drop("publish", e);
+        }
         self.last = Some(report);
     }
 }
@@ -769,6 +830,14 @@ pub struct FusionNodeParams {
     pub transport: TransportKind,
     /// `cpu`, `cuda` or `cuda:N`.
     pub device: String,
+    /// A step (decode, fusion, publish) longer than this is a `WARN` on
+    /// `/diagnostics` (ms; the default is one period of the agents' default 2 Hz).
+    pub step_budget_ms: f64,
+    /// diagnostic_msgs/DiagnosticArray output, once a second.
+    pub diagnostics_topic: String,
+    /// tier4_debug_msgs/Float64Stamped output, each step's time in ms (private to
+    /// the node: `/cav1/fusion_node/debug/processing_time_ms`).
+    pub processing_time_topic: String,
     /// Largest distance between an object's predicted position and a detection that
     /// keeps the object's id, in metres.
     pub track_gate_m: f64,
@@ -795,6 +864,9 @@ impl Default for FusionNodeParams {
             weights: String::new(),
             transport: TransportKind::Iceoryx2,
             device: "cpu".into(),
+            step_budget_ms: 500.0,
+            diagnostics_topic: topics::DIAGNOSTICS.into(),
+            processing_time_topic: topics::PROCESSING_TIME.into(),
             track_gate_m: 2.5,
             track_max_missed: 2,
         }
@@ -836,6 +908,11 @@ impl FusionNodeParams {
         check(!self.model_config.is_empty(), node, || {
             "`model_config` must be set".into()
         })?;
+        check(
+            self.step_budget_ms.is_finite() && self.step_budget_ms > 0.0,
+            node,
+            || format!("`step_budget_ms` must be > 0, got {}", self.step_budget_ms),
+        )?;
         check_transport(node, self.transport)
     }
 }

@@ -14,7 +14,8 @@
 //!   [`clock::Clock`], so tests run them in one process on the in-process transport;
 //!   [`convert`] holds their message conventions, [`drops`] their drop counters,
 //!   [`node`] what both share (errors, start-up, shutdown), [`watch`] the log line
-//!   naming an input that stays silent.
+//!   naming an input that stays silent, [`diagnostics`] their `/diagnostics` status
+//!   and `~/debug/processing_time_ms`.
 //! - [`map`]: the logic of `map_node`, which serves the vector map from a file (a
 //!   Lanelet2 `.osm` map or a map bag) transient-local.
 //!
@@ -28,6 +29,7 @@
 pub mod agent;
 pub mod clock;
 pub mod convert;
+pub mod diagnostics;
 pub mod drops;
 pub mod fusion;
 pub mod map;

@@ -49,6 +49,19 @@ pub struct InputWatch {
     inputs: Vec<Input>,
 }
 
+/// One input as [`InputWatch::states`] reports it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InputState {
+    /// Which input.
+    pub id: InputId,
+    /// Its topic.
+    pub topic: String,
+    /// Messages received so far.
+    pub received: u64,
+    /// How long it has been silent, when at least [`SILENT_AFTER`].
+    pub silent: Option<Duration>,
+}
+
 /// One input of an [`InputWatch`], returned by [`InputWatch::add`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct InputId(usize);
@@ -108,6 +121,26 @@ impl InputWatch {
     /// Messages received on `id` so far.
     pub fn received(&self, id: InputId) -> u64 {
         self.inputs.get(id.0).map_or(0, |i| i.received)
+    }
+
+    /// Every input at `now`, in the order they were added (for `/diagnostics`):
+    /// `silent` is how long it has had nothing when that is at least
+    /// [`SILENT_AFTER`] (a latched input that has arrived is never silent).
+    pub fn states(&self, now: Instant) -> Vec<InputState> {
+        self.inputs
+            .iter()
+            .enumerate()
+            .map(|(k, i)| {
+                let quiet = now.saturating_duration_since(i.last);
+                InputState {
+                    id: InputId(k),
+                    topic: i.topic.clone(),
+                    received: i.received,
+                    silent: (!(i.latched && i.received > 0) && quiet >= SILENT_AFTER)
+                        .then_some(quiet),
+                }
+            })
+            .collect()
     }
 
     /// Logs (as warnings) the inputs that have been silent too long at `now`, and
@@ -204,6 +237,14 @@ mod tests {
             lines[0].contains("nothing since 4 messages for 5 s"),
             "{}",
             lines[0]
+        );
+        let states = w.states(t0 + s(72));
+        assert_eq!(states[0].id, clouds);
+        assert_eq!((states[0].received, states[0].silent), (4, Some(s(5))));
+        assert_eq!(
+            (states[1].id, states[1].silent),
+            (tf, None),
+            "latched, arrived"
         );
         assert!(w
             .poll(t0 + s(300))

@@ -131,6 +131,9 @@ fn check_agent(
         states_topic: "/v2x/agent_states".into(),
         step_hz: 2.0,
         history_frames: 5,
+        step_budget_ms: 0.0,
+        diagnostics_topic: "/diagnostics".into(),
+        processing_time_topic: "~/debug/processing_time_ms".into(),
         model_config: lite_config(),
         weights: shipped_weights(),
         transport,
@@ -148,6 +151,10 @@ fn check_agent(
     assert_eq!(
         cfg.resolve_topic(&params.node.features_topic)?,
         "/v2x/bev_features"
+    );
+    assert_eq!(
+        cfg.resolve_topic(&params.node.processing_time_topic)?,
+        format!("/{agent}/agent_node/debug/processing_time_ms")
     );
     assert!(Path::new(&params.node.model_config).is_file());
     Ok(())
@@ -179,6 +186,9 @@ fn check_fusion(
         markers_topic: "perception/markers".into(),
         comm_range_m: 50.0,
         max_delay_secs: 0.5,
+        step_budget_ms: 500.0,
+        diagnostics_topic: "/diagnostics".into(),
+        processing_time_topic: "~/debug/processing_time_ms".into(),
         model_config: lite_config(),
         weights: shipped_weights(),
         transport,
@@ -196,6 +206,10 @@ fn check_fusion(
         format!("/{ego}/perception/markers")
     );
     assert_eq!(cfg.resolve_topic(&params.node.map_topic)?, "/map/vector");
+    assert_eq!(
+        cfg.resolve_topic(&params.node.processing_time_topic)?,
+        format!("/{ego}/fusion_node/debug/processing_time_ms")
+    );
     Ok(())
 }
 

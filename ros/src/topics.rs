@@ -15,6 +15,11 @@
 //! | `/<agent>/localization/odometry` | nav_msgs/Odometry | reliable 10 |
 //! | `/<ego>/perception/objects` | autoware_perception_msgs/PredictedObjects | reliable 10 |
 //! | `/<ego>/perception/markers` | visualization_msgs/MarkerArray | reliable 10 |
+//! | `/diagnostics` | diagnostic_msgs/DiagnosticArray | reliable 10 |
+//!
+//! Each node also publishes `~/debug/processing_time_ms` (tier4_debug_msgs/
+//! Float64Stamped, [`PROCESSING_TIME`]), a private name (`/cav1/agent_node/debug/..`)
+//! that this table does not match.
 
 use crate::Qos;
 use v2xpnp_msgs::{type_info, TypeInfo};
@@ -41,6 +46,12 @@ pub const ODOMETRY: &str = "localization/odometry";
 pub const OBJECTS: &str = "perception/objects";
 /// Per ego: `visualization_msgs/MarkerArray`.
 pub const MARKERS: &str = "perception/markers";
+
+/// `diagnostic_msgs/DiagnosticArray`: every node's status, once a second.
+pub const DIAGNOSTICS: &str = "/diagnostics";
+/// Per node, private: `tier4_debug_msgs/Float64Stamped`, the step's processing time
+/// in milliseconds (Autoware's `~/debug/processing_time_ms`).
+pub const PROCESSING_TIME: &str = "~/debug/processing_time_ms";
 
 /// `/<agent>/<suffix>`: a per-agent topic's absolute name.
 pub fn agent_topic(agent: &str, suffix: &str) -> String {
@@ -122,6 +133,12 @@ pub const WELL_KNOWN: &[WellKnown] = &[
         qos: reliable10,
     },
     WellKnown {
+        pattern: DIAGNOSTICS,
+        per_agent: false,
+        type_name: "diagnostic_msgs/msg/DiagnosticArray",
+        qos: reliable10,
+    },
+    WellKnown {
         pattern: LIDAR_POINTS,
         per_agent: true,
         type_name: "sensor_msgs/msg/PointCloud2",
@@ -191,6 +208,10 @@ mod tests {
         assert!(lookup("/a/b/lidar/points").is_none());
         assert!(lookup("/lidar/points").is_none());
         assert!(lookup("/unknown").is_none());
+        assert_eq!(
+            lookup(DIAGNOSTICS).unwrap().0.type_name,
+            "diagnostic_msgs/msg/DiagnosticArray"
+        );
         assert_eq!(agent_of("/cav1/lidar/points", LIDAR_POINTS), Some("cav1"));
         assert_eq!(agent_of("/a/b/lidar/points", LIDAR_POINTS), None);
         assert_eq!(agent_of("/lidar/points", LIDAR_POINTS), None);

@@ -25,10 +25,16 @@ representation as ROS 2's rmw_cyclonedds uses). No code of the project is used.
    `/<ego>/perception/objects` (autoware_perception_msgs/PredictedObjects) and
    checks what it decodes: frame_id `map`, objects with a classification, a
    predicted path, positive dimensions, finite poses.
+3. Receives `/diagnostics` (diagnostic_msgs/DiagnosticArray, both nodes' statuses)
+   and both nodes' `~/debug/processing_time_ms` (tier4_debug_msgs/Float64Stamped),
+   and at the end waits (at most 10 s) for a status of each node that counts every
+   step; checks each status's level, name, hardware id and keys.
 
 Writes OUT.json: {"cloud_stamps_ns": [...], "states": [{"stamp_ns", "agent_id",
 "frame_id"}], "objects": [{"stamp_ns", "frame_id", "count", "labels", "path_lengths",
-"problems"}], "problems": [...]}. Exit 0 when it ran (the test judges the content),
+"problems"}], "diagnostics": [{"stamp_ns", "level", "name", "message",
+"hardware_id", "values": {key: value}}], "processing_time": {"agent_node": [[stamp_ns,
+ms]], "fusion_node": [...]}, "problems": [...]}. Exit 0 when it ran (the test judges the content),
 2 on bad usage or outside a private namespace, 3 when the peers never matched.
 """
 
@@ -271,6 +277,57 @@ class AgentState(IdlStruct, typename=dds("v2xpnp_msgs", "AgentState")):
     twist: Twist
 
 
+# --- diagnostic_msgs, tier4_debug_msgs (Autoware) ----------------------------------
+@dataclass
+class KeyValue(IdlStruct, typename=dds("diagnostic_msgs", "KeyValue")):
+    key: str
+    value: str
+
+
+@dataclass
+class DiagnosticStatus(IdlStruct, typename=dds("diagnostic_msgs", "DiagnosticStatus")):
+    level: uint8  # ROS `byte`: OK 0, WARN 1, ERROR 2, STALE 3
+    name: str
+    message: str
+    hardware_id: str
+    values: sequence[KeyValue]
+
+
+@dataclass
+class DiagnosticArray(IdlStruct, typename=dds("diagnostic_msgs", "DiagnosticArray")):
+    header: Header
+    status: sequence[DiagnosticStatus]
+
+
+@dataclass
+class Float64Stamped(IdlStruct, typename=dds("tier4_debug_msgs", "Float64Stamped")):
+    stamp: Time
+    data: float64
+
+
+# Every node status carries these keys (the fusion node's also the peers').
+STATUS_KEYS = ("steps", "step_time_last_ms", "step_time_mean_ms", "step_time_max_ms",
+               "step_time_budget_ms", "inputs_silent", "drops_total")
+FUSION_KEYS = ("peers_fused_last_step", "peers_fused", "peers_known", "peers_known_ids")
+
+
+def check_status(s: DiagnosticStatus, agent: str) -> list[str]:
+    problems = []
+    keys = {v.key for v in s.values}
+    node = s.name.split(":", 1)[0]
+    if s.name not in ("agent_node: node_status", "fusion_node: node_status"):
+        problems.append(f"status name {s.name!r}")
+    if s.hardware_id != agent:
+        problems.append(f"{s.name}: hardware_id {s.hardware_id!r}")
+    if s.level not in (0, 1, 2):
+        problems.append(f"{s.name}: level {s.level}")
+    if (s.level == 0) != (s.message == "OK"):
+        problems.append(f"{s.name}: level {s.level} with message {s.message!r}")
+    want = STATUS_KEYS + (FUSION_KEYS if node == "fusion_node" else ())
+    problems.extend(f"{s.name}: no key {k}" for k in want if k not in keys)
+    return problems
+
+
 # --- helpers ------------------------------------------------------------------------
 T0_NS = 1_700_000_000 * 1_000_000_000
 PERIOD_NS = 100_000_000
@@ -435,6 +492,14 @@ def main() -> int:
     cloud_writer = DataWriter(dp, cloud_topic, qos=qos_reliable(5))
     states_reader = DataReader(dp, states_topic, qos=qos_reliable(100))
     objects_reader = DataReader(dp, objects_topic, qos=qos_reliable(100))
+    diagnostics_reader = DataReader(
+        dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=qos_reliable(100))
+    time_readers = {
+        node: DataReader(
+            dp, Topic(dp, f"rt/{agent}/{node}/debug/processing_time_ms", Float64Stamped),
+            qos=qos_reliable(100))
+        for node in ("agent_node", "fusion_node")
+    }
 
     tf_writer.write(
         TFMessage(
@@ -471,6 +536,8 @@ def main() -> int:
     states: list[dict] = []
     objects: list[dict] = []
     problems: list[str] = []
+    diagnostics: list[dict] = []
+    processing_time: dict[str, list] = {node: [] for node in time_readers}
 
     def take_all() -> None:
         for s in states_reader.take(N=100):
@@ -494,6 +561,23 @@ def main() -> int:
                                  for o in m.objects if o.kinematics.predicted_paths],
                 "problems": p,
             })
+        for a in diagnostics_reader.take(N=100):
+            if not isinstance(a, DiagnosticArray):
+                continue
+            for s in a.status:
+                problems.extend(check_status(s, agent))
+                diagnostics.append({
+                    "stamp_ns": ns_of(a.header.stamp),
+                    "level": int(s.level),
+                    "name": s.name,
+                    "message": s.message,
+                    "hardware_id": s.hardware_id,
+                    "values": {v.key: v.value for v in s.values},
+                })
+        for node, reader in time_readers.items():
+            for t in reader.take(N=100):
+                if isinstance(t, Float64Stamped):
+                    processing_time[node].append([ns_of(t.stamp), float(t.data)])
 
     stamps = []
     start = time.monotonic()
@@ -529,6 +613,17 @@ def main() -> int:
         if steps <= got and steps <= {s["stamp_ns"] for s in states}:
             break
         time.sleep(0.05)
+    # A status of each node that has counted every step (they report once a second).
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        take_all()
+        counted = {d["name"] for d in diagnostics
+                   if d["values"].get("steps") == str(len(steps))}
+        if len(counted) == 2:
+            break
+        time.sleep(0.05)
+    else:
+        problems.append(f"no status of both nodes counting {len(steps)} steps")
     time.sleep(0.5)
     take_all()
     with open(args.out, "w", encoding="utf-8") as f:
@@ -536,10 +631,13 @@ def main() -> int:
             "cloud_stamps_ns": stamps,
             "states": states,
             "objects": objects,
+            "diagnostics": diagnostics,
+            "processing_time": processing_time,
             "problems": problems,
         }, f, indent=1)
     print(f"dds_peer: published {len(stamps)} clouds; received {len(states)} states, "
-          f"{len(objects)} PredictedObjects ({sum(o['count'] for o in objects)} objects)",
+          f"{len(objects)} PredictedObjects ({sum(o['count'] for o in objects)} objects), "
+          f"{len(diagnostics)} node statuses",
           file=sys.stderr)
     return 0
 

@@ -14,6 +14,11 @@
 //!   decoded by Cyclone DDS with Python's IDL types: one per step, frame `map`,
 //!   well-formed objects, and the same stamps and object counts as this process
 //!   received over RustDDS.
+//! - both nodes -> Python: `/diagnostics` (diagnostic_msgs/DiagnosticArray) and each
+//!   node's `~/debug/processing_time_ms` (tier4_debug_msgs/Float64Stamped), decoded
+//!   with Python's IDL types: a status per node named `<node>: node_status`,
+//!   hardware id `cav1`, counting every step, with the step times, silent inputs,
+//!   drops and (fusion) peers; one processing time per step, stamped with it.
 //!
 //! No timed assertion: the Python peer waits for the agent's state after each step
 //! cloud (flow control), and every wait has a generous deadline that fails the test
@@ -286,6 +291,69 @@ fn cyclonedds_peer_and_nodes() {
         peer_objects, seen.objects,
         "Cyclone DDS and RustDDS saw the same PredictedObjects (stamp -> frame, count)"
     );
+    // (c) Diagnostics, as Cyclone DDS decoded them (its own IDL DiagnosticArray).
+    let statuses = report["diagnostics"].as_array().unwrap();
+    for node in ["agent_node", "fusion_node"] {
+        let name = format!("{node}: node_status");
+        let last = statuses
+            .iter()
+            .rfind(|s| s["name"] == name.as_str())
+            .unwrap_or_else(|| panic!("no status {name} reached Cyclone DDS\n{logs}"));
+        println!("dds_peer: last {name}: {last}");
+        let v = &last["values"];
+        assert_eq!(last["hardware_id"], "cav1");
+        assert_eq!(
+            v["steps"],
+            steps.len().to_string(),
+            "{name} counts every step"
+        );
+        let ms = |k: &str| -> f64 { v[k].as_str().unwrap().parse().unwrap() };
+        assert!(ms("step_time_last_ms") > 0.0 && ms("step_time_max_ms") >= ms("step_time_mean_ms"));
+        assert_eq!(
+            ms("step_time_budget_ms"),
+            500.0,
+            "{name}: the default budget"
+        );
+        assert_eq!(v["drops_total"], "0", "{name}: {last}");
+        let level = last["level"].as_u64().unwrap();
+        assert!(level <= 1, "{name}: {last}");
+        // Only the map may be silent (nobody publishes it here): a warning.
+        let silent = v["inputs_silent"].as_str().unwrap();
+        assert!(
+            silent == "none" || (node == "fusion_node" && silent.starts_with("/map/vector (")),
+            "{name}: silent {silent}"
+        );
+        if silent != "none" {
+            assert_eq!(level, 1);
+        }
+        // The stamps of the processing times are the steps'.
+        let times: Vec<i64> = report["processing_time"][node]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| {
+                assert!(t[1].as_f64().unwrap() > 0.0);
+                t[0].as_i64().unwrap()
+            })
+            .collect();
+        assert_eq!(times, steps, "{node}'s processing_time_ms stamps");
+    }
+    let agent_status = statuses
+        .iter()
+        .rfind(|s| s["name"] == "agent_node: node_status")
+        .unwrap();
+    assert_eq!(
+        agent_status["values"]["received:/cav1/lidar/points"],
+        CLOUDS.to_string()
+    );
+    let fusion_status = statuses
+        .iter()
+        .rfind(|s| s["name"] == "fusion_node: node_status")
+        .unwrap();
+    // VC with no peer: the ego alone.
+    assert_eq!(fusion_status["values"]["peers_known"], "0");
+    assert_eq!(fusion_status["values"]["peers_fused_last_step"], "0");
+
     let total: usize = peer_objects.values().map(|v| v.1).sum();
     println!(
         "dds_peer: {} steps; {total} objects over {} PredictedObjects; BevFeature CDR {} B",
