@@ -42,6 +42,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
+use v2xpnp_eval::tracking::{Tracker, TrackerConfig};
 use v2xpnp_models::map::MapPolyline;
 use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
@@ -51,7 +52,6 @@ use v2xpnp_msgs::visualization_msgs::MarkerArray;
 use v2xpnp_msgs::RosMessage;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
-use v2xpnp_eval::tracking::{Tracker, TrackerConfig};
 use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 use crate::clock::{Clock, JUMP_BACK_NS};
