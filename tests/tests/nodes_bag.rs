@@ -7,11 +7,12 @@
 //! small machine, and the determinism check needs nodes that keep up):
 //! 1. iceoryx2, twice: every step of the bag is published, the two recordings hold
 //!    the same PredictedObjects byte for byte, the objects are well-formed and score
-//!    against the ground truth; cav2, 77 m from cav1 in this bag, is dropped as out
-//!    of range on every step (the fusion node's per-peer summary at exit). With the shipped weights (`models/weights/
+//!    against the ground truth; every peer (cav2, rsu1, rsu2: all within 50 m of
+//!    cav1 in this bag) is fused and none dropped as out of range (the fusion
+//!    node's per-peer summary at exit). With the shipped weights (`models/weights/
 //!    lite.safetensors`) AP@0.3 must reach a modest floor; without them the network
 //!    is untrained and only the structure is checked (the test says so).
-//! 2. iceoryx2 with rsu2's agent node (the peer in range) killed (SIGKILL) mid-bag:
+//! 2. iceoryx2 with rsu2's agent node (one of the fused peers) killed (SIGKILL) mid-bag:
 //!    the launch respawns it, the fusion node keeps publishing every step and fuses
 //!    rsu2 again (whether a step drops its last feature as stale meanwhile depends on
 //!    wall-clock timing and is not asserted).
@@ -217,13 +218,20 @@ fn nodes_on_the_sample_bag() {
             "{topic}: rosbags decoded {rb:?}, mcap-ros2-support {mr:?}"
         );
     }
+    for peer in ["cav2", "rsu1", "rsu2"] {
+        assert!(
+            a.output.contains(&format!("{peer} fused=")),
+            "{peer}, within 50 m of cav1 in this bag, is fused:\n{}",
+            a.output
+        );
+    }
     assert!(
-        a.output.contains("cav2 out_of_range=6") && !a.output.contains("cav2 fused="),
-        "cav2, 77 m from cav1 in this bag, is dropped on every step:\n{}",
+        !a.output.contains("out_of_range="),
+        "no peer is out of range in this bag:\n{}",
         a.output
     );
 
-    // 2. rsu2's agent node (the peer fused in this bag) killed mid-bag.
+    // 2. rsu2's agent node (a fused peer) killed mid-bag.
     let mut pid: Option<i32> = None;
     let mut killer = None;
     let c = launch(dir.path(), "iox_kill", "iceoryx2", |line, _| {

@@ -169,6 +169,9 @@ fn committed_sample_bag_is_what_its_readme_command_makes() {
         .map(|a| {
             if a == "bags/sample_vc.mcap" {
                 out.display().to_string()
+            } else if a.starts_with("bags/") {
+                // Inputs of the command (the scenario file) are relative to the root.
+                root.join(a).display().to_string()
             } else {
                 a.to_string()
             }

@@ -24,18 +24,27 @@ use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context as _};
 use clap::Args;
+use tch::Tensor;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_eval::{MethodInfo, Report};
-use v2xpnp_models::runtime::Detection;
+use v2xpnp_models::config::ModelConfig;
+use v2xpnp_models::network::FusionMode;
+use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
+use v2xpnp_msgs::feature;
+use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 use v2xpnp_nodes::convert::detections_of;
+use v2xpnp_pipeline::scene::map_polylines;
 use v2xpnp_pipeline::scoring::{score_steps, ScoredStep};
+use v2xpnp_ros::topics;
 use v2xpnp_rosbag::BagReader;
 use v2xpnp_vocab::CollaborationMode;
 use v2xpnp_vocab::Pose2;
 
 use crate::cmd::eval::share_path;
-use v2xpnp_render::{BevCanvas, LegendEntry, LegendSymbol, Rgba};
+use crate::cmd::render::{load_snapshot, SnapshotOptions};
+use v2xpnp_render::{palette, render_snapshot, LegendEntry, LegendSymbol, Rgba, View};
+use v2xpnp_vocab::AgentType;
 
 /// `v2xpnp demo`.
 #[derive(Debug, Args)]
@@ -100,6 +109,76 @@ pub fn recorded_steps(bag: &ScenarioBag, recorded: &Path) -> anyhow::Result<Vec<
     Ok(steps)
 }
 
+/// The no-fusion baseline from the same run: each step's ego feature as the ego's
+/// agent node published it (recorded on `/v2x/bev_features`), fused alone through the
+/// same network, exactly as `v2xpnp eval`'s no-fusion method does on its own features.
+/// One scored step per step the fusion node published (`steps`).
+///
+/// # Errors
+///
+/// The recording or the model cannot be read, an ego feature cannot be decoded.
+pub fn recorded_no_fusion_steps(
+    bag: &ScenarioBag,
+    recorded: &Path,
+    runtime: &Runtime,
+    steps: &[ScoredStep],
+) -> anyhow::Result<Vec<ScoredStep>> {
+    let ego = &bag.agents[bag.ego].name;
+    let reader = BagReader::open(recorded)
+        .with_context(|| format!("cannot read the recording {}", recorded.display()))?;
+    let topic = topics::BEV_FEATURES;
+    let mut by_stamp = std::collections::BTreeMap::new();
+    if reader.topic(topic).is_some() {
+        for m in reader.messages::<BevFeature>(topic)? {
+            let m = m.with_context(|| format!("{}: {topic}", recorded.display()))?;
+            if &m.msg.agent_id == ego {
+                let stamp = u64::try_from(m.msg.header.stamp.as_nanos()).unwrap_or(0);
+                by_stamp.insert(stamp, m.msg);
+            }
+        }
+    }
+    let map = bag.map.as_ref().map(map_polylines);
+    let (c, h, w) = runtime.link_shape();
+    let mut out = Vec::with_capacity(steps.len());
+    for s in steps {
+        let Some(msg) = by_stamp.get(&s.stamp_ns) else {
+            bail!(
+                "{}: no {ego} feature at {} ns on {topic}, the stamp of a fused step",
+                recorded.display(),
+                s.stamp_ns
+            );
+        };
+        let decoded = feature::decode(msg).with_context(|| {
+            format!(
+                "{}: {ego}'s feature at {} ns",
+                recorded.display(),
+                s.stamp_ns
+            )
+        })?;
+        let tensor = Tensor::f_from_slice(&decoded.values)
+            .and_then(|t| t.f_view([c, h, w]))
+            .with_context(|| {
+                format!(
+                    "{}: {ego}'s feature at {} ns has shape {:?}, the link carries [{c}, {h}, {w}]",
+                    recorded.display(),
+                    s.stamp_ns,
+                    decoded.shape
+                )
+            })?;
+        let own = AgentFeature {
+            agent_type: msg.agent_type,
+            pose: Pose2::of_pose(&msg.pose),
+            feature: tensor,
+        };
+        out.push(ScoredStep {
+            stamp_ns: s.stamp_ns,
+            ego: s.ego,
+            detections: runtime.fuse(&[own], map.as_deref())?,
+        });
+    }
+    Ok(out)
+}
+
 /// Points without consecutive repeats (a zero-length segment cannot be stroked).
 fn distinct(points: impl Iterator<Item = [f64; 2]>) -> Vec<[f64; 2]> {
     let mut out: Vec<[f64; 2]> = Vec::new();
@@ -115,42 +194,68 @@ fn distinct(points: impl Iterator<Item = [f64; 2]>) -> Vec<[f64; 2]> {
     out
 }
 
-/// Draws one step: the map, the ground truth with its futures, the detections with
-/// their predicted trajectories, around the ego.
-pub fn render_step(bag: &ScenarioBag, s: &ScoredStep, png: &Path) -> anyhow::Result<()> {
-    let mut canvas = BevCanvas::new([s.ego.x, s.ego.y], [75.0, 48.0], 8.0, Rgba::rgb(18, 20, 26))?;
-    if let Some(map) = &bag.map {
-        for p in &map.polylines {
-            let pts: Vec<[f64; 2]> = p.points.iter().map(|q| [q.x, q.y]).collect();
-            canvas.draw_polyline(&pts, Rgba::rgb(70, 74, 84), 1.5, false);
-        }
-    }
-    let gt_color = Rgba::rgb(90, 160, 255);
+/// Draws one step with the scene around it: the map, every agent's marker and its
+/// cloud of the step (faint, one colour per agent; ground returns fainter), the ground
+/// truth with its futures, the fusion node's detections with their predicted
+/// trajectories; the title says which peers the ego fused and the time from the
+/// bag's start.
+pub fn render_step(
+    bag: &ScenarioBag,
+    s: &ScoredStep,
+    fused: &[String],
+    png: &Path,
+) -> anyhow::Result<()> {
+    let reader = BagReader::open(bag.path())
+        .with_context(|| format!("cannot read {}", bag.path().display()))?;
+    let mut snapshot = load_snapshot(
+        &reader,
+        s.stamp_ns,
+        &SnapshotOptions {
+            agents: None,
+            points: true,
+            ego: None,
+        },
+    )?;
+    let ego = bag.agents[bag.ego].name.clone();
+    snapshot.bag_name = match fused.len() {
+        0 => "v2xpnp demo, no peer fused".to_string(),
+        1 => "v2xpnp demo, 1 peer fused".to_string(),
+        n => format!("v2xpnp demo, {n} peers fused"),
+    };
+    let view = View {
+        center_m: Some([s.ego.x, s.ego.y]),
+        range_m: 60.0,
+        px_per_m: 8.0,
+        point_alpha: 0.22,
+        ground_alpha: 0.08,
+        point_radius_px: 1.0,
+        labels: false,
+        legend: false,
+    };
+    let mut canvas = render_snapshot(&snapshot, &view)?;
+    let gt_future = Rgba::rgb(90, 160, 255);
     for o in bag.objects_at(s.stamp_ns, &SampleConfig::default()) {
         let c = [o.center_m[0], o.center_m[1]];
         if !canvas.contains(c, 5.0) {
             continue;
         }
-        let fut: Vec<[f64; 2]> = std::iter::once(c)
-            .chain(
-                o.future_xy_m
-                    .iter()
-                    .zip(&o.future_valid)
-                    .filter(|(_, v)| **v)
-                    .map(|(p, _)| *p),
-            )
-            .collect();
-        canvas.draw_trajectory(
-            &distinct(fut.into_iter()),
-            gt_color.with_alpha(0.6),
-            1.5,
-            0.2,
+        let fut = std::iter::once(c).chain(
+            o.future_xy_m
+                .iter()
+                .zip(&o.future_valid)
+                .filter(|(_, v)| **v)
+                .map(|(p, _)| *p),
         );
-        canvas.draw_box(c, o.yaw_rad, o.size_m[0], o.size_m[1], gt_color, None);
+        canvas.draw_trajectory(&distinct(fut), gt_future.with_alpha(0.6), 1.5, 0.2);
     }
     let det_color = Rgba::rgb(80, 230, 110);
     let traj_color = Rgba::rgb(255, 160, 40);
-    for d in &s.detections {
+    let drawn: Vec<&Detection> = s
+        .detections
+        .iter()
+        .filter(|d| d.score >= DRAWN_SCORE)
+        .collect();
+    for d in &drawn {
         let c = [d.center_m[0], d.center_m[1]];
         let traj = distinct(std::iter::once(c).chain(d.trajectory_m.iter().copied()));
         canvas.draw_trajectory(&traj, traj_color, 2.0, 0.3);
@@ -164,25 +269,75 @@ pub fn render_step(bag: &ScenarioBag, s: &ScoredStep, png: &Path) -> anyhow::Res
             Some(&label),
         );
     }
-    canvas.draw_title(
-        &format!(
-            "v2xpnp demo: {} at {:.1} s",
-            bag.agents[bag.ego].name,
-            s.stamp_ns as f64 * 1e-9
+    let mut legend = Vec::new();
+    for a in &snapshot.agents {
+        let symbol = match a.kind {
+            AgentType::Cav => LegendSymbol::Triangle,
+            AgentType::Rsu => LegendSymbol::Square,
+        };
+        let role = if a.name == ego {
+            " (ego)"
+        } else if fused.contains(&a.name) {
+            " (fused)"
+        } else {
+            " (not fused)"
+        };
+        legend.push(LegendEntry::new(
+            symbol,
+            a.color,
+            format!(
+                "{}{role}: {}k points",
+                a.name,
+                (a.points_in_map.len() + 500) / 1000
+            ),
+        ));
+    }
+    legend.push(LegendEntry::new(
+        LegendSymbol::Box,
+        palette::VEHICLE,
+        "ground truth (white: vehicle)",
+    ));
+    legend.push(LegendEntry::new(
+        LegendSymbol::Line,
+        gt_future,
+        "ground-truth futures",
+    ));
+    legend.push(LegendEntry::new(
+        LegendSymbol::Box,
+        det_color,
+        format!(
+            "{} of {} detections: score >= {DRAWN_SCORE}",
+            drawn.len(),
+            s.detections.len()
         ),
-        Some(&format!(
-            "{} detections, {}",
-            s.detections.len(),
-            bag.path().display()
-        )),
-    );
-    canvas.draw_legend(&[
-        LegendEntry::new(LegendSymbol::Box, gt_color, "ground truth (+ future)"),
-        LegendEntry::new(LegendSymbol::Box, det_color, "detections (score)"),
-        LegendEntry::new(LegendSymbol::Line, traj_color, "predicted trajectories"),
-    ]);
-    canvas.draw_scale_bar();
+    ));
+    legend.push(LegendEntry::new(
+        LegendSymbol::Line,
+        traj_color,
+        "predicted trajectories",
+    ));
+    canvas.draw_legend(&legend);
     canvas.save_png(png)
+}
+
+/// Detections scoring lower are left out of the picture (they count in AP).
+const DRAWN_SCORE: f32 = 0.3;
+
+/// The peers whose features the ego fused at `stamp_ns`: those within the fusion
+/// node's range (`comm_range_m`) by the bag's odometry.
+fn peers_in_range(bag: &ScenarioBag, stamp_ns: u64, range_m: f64) -> Vec<String> {
+    let Some(ego) = bag.map_from_base(bag.ego, stamp_ns) else {
+        return Vec::new();
+    };
+    let ego = Pose2::model_frame(&ego);
+    (0..bag.agents.len())
+        .filter(|&i| i != bag.ego)
+        .filter(|&i| {
+            bag.map_from_base(i, stamp_ns)
+                .is_some_and(|p| Pose2::model_frame(&p).distance(&ego) <= range_m)
+        })
+        .map(|i| bag.agents[i].name.clone())
+        .collect()
 }
 
 /// Runs the demo.
@@ -281,11 +436,33 @@ pub fn run(args: DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     }
     let eval = score_steps(&bag, &steps, CollaborationMode::Vc)?;
     let counts = eval.counts();
+    let model_config = share_path("models/configs/lite.yaml");
+    let cfg = ModelConfig::load(&model_config)
+        .with_context(|| format!("model config {}", model_config.display()))?;
+    let runtime = Runtime::load(
+        &cfg,
+        weights.as_deref(),
+        tch::Device::Cpu,
+        FusionMode::Attention,
+    )
+    .context("loading the model for the no-fusion baseline")?;
+    let no_fusion = recorded_no_fusion_steps(&bag, &recorded, &runtime, &steps)?;
+    let eval_nf = score_steps(&bag, &no_fusion, CollaborationMode::Vc)?;
     let mut report = Report::new();
     report.insert(
         CollaborationMode::Vc,
         MethodInfo::new("v2xpnp_nodes", "V2XPnP (nodes)", true, true),
         eval.metrics(),
+    );
+    report.insert(
+        CollaborationMode::Vc,
+        MethodInfo::new(
+            "no_fusion_recorded",
+            "No Fusion (ego's recorded features)",
+            true,
+            true,
+        ),
+        eval_nf.metrics(),
     );
     write!(out, "{}", report.to_table())?;
     writeln!(
@@ -302,7 +479,23 @@ pub fn run(args: DemoArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     )?;
     let png = args.out_dir.join("bev.png");
     if let Some(last) = steps.last() {
-        render_step(&bag, last, &png)?;
+        let fused = peers_in_range(&bag, last.stamp_ns, cfg.fusion.comm_range_m);
+        writeln!(
+            out,
+            "at the last step ({:.2} s into the bag) {} fused {} (peers within {} m)",
+            last.stamp_ns
+                .saturating_sub(bag.cloud_stamps().first().copied().unwrap_or(0))
+                as f64
+                * 1e-9,
+            bag.agents[bag.ego].name,
+            if fused.is_empty() {
+                "no peer".to_string()
+            } else {
+                fused.join(", ")
+            },
+            cfg.fusion.comm_range_m
+        )?;
+        render_step(&bag, last, &fused, &png)?;
     }
     writeln!(
         out,
