@@ -2,11 +2,18 @@
 # One-time, idempotent setup for building and testing v2xpnp-ros.
 #
 #   bash scripts/setup.sh        # from any directory; a second run takes about a second
+#   bash scripts/setup.sh --cuda # also libtorch with CUDA (or V2XPNP_CUDA=1)
 #
-# 1. Debian packages needed to build and test (installed only when missing).
+# 1. Debian packages needed to build, test and package (installed only when missing).
 # 2. libtorch 2.11.0 for CPU at .deps/libtorch, taken from the PyPI torch wheel (SPEC
 #    section 7), or a link to the user's own libtorch when LIBTORCH is set.
 # 3. The test tools' Python venv at .deps/venv, from scripts/requirements-test.txt.
+# 4. With --cuda only: libtorch 2.11.0 with CUDA 13.0 at .deps/libtorch-cuda, from the
+#    same torch wheel (libtorch_cuda.so and its kin) and the NVIDIA runtime wheels
+#    libtorch_cuda.so needs (readelf -d), pinned as torch 2.11.0's own requirements
+#    pin them: 2.0 GB of NVIDIA wheels beside the 0.5 GB torch wheel, 3.6 GB
+#    unpacked. Build with scripts/cargo_cuda.sh (binaries in
+#    target/cuda/x86_64-unknown-linux-gnu/release). The CPU build is untouched.
 #
 # Downloads, the unpacked libtorch and the venv live in the user cache
 # ${XDG_CACHE_HOME:-$HOME/.cache}/v2xpnp and .deps only links there, so a fresh clone
@@ -19,6 +26,15 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEPS="$ROOT/.deps"
 CACHE="${XDG_CACHE_HOME:-$HOME/.cache}/v2xpnp"
 REQUIREMENTS="$ROOT/scripts/requirements-test.txt"
+
+CUDA="${V2XPNP_CUDA:-0}"
+for arg in "$@"; do
+  case "$arg" in
+    --cuda) CUDA=1 ;;
+    -h | --help) sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
+    *) printf 'setup: error: unknown argument %s (--cuda, --help)\n' "$arg" >&2; exit 2 ;;
+  esac
+done
 
 TORCH_VERSION=2.11.0
 CUDART_VERSION=13.0.96 # libtorch_cpu.so of this CUDA 13 build needs libcudart.so.13 ...
@@ -46,7 +62,9 @@ link() {
 debian_packages() {
   # iproute2 and util-linux (unshare): private network namespaces for DDS tests.
   # g++: torch-sys compiles its C++ wrapper. ca-certificates: pip over HTTPS.
-  local wanted=(iproute2 util-linux g++ ca-certificates)
+  # binutils (strip, readelf) and patchelf: scripts/package.sh sets the release
+  # binaries' rpath; tar (with gzip) packs the release.
+  local wanted=(iproute2 util-linux g++ ca-certificates binutils patchelf tar gzip)
   if ! command -v python3 >/dev/null 2>&1 \
     || ! python3 -c 'import ensurepip, venv' >/dev/null 2>&1 \
     || ! python3 -m pip --version >/dev/null 2>&1; then
@@ -224,6 +242,116 @@ venv() {
   log "venv: .deps/venv, Python $("$DEPS/venv/bin/python" -c 'import sys; print(sys.version.split()[0])'), $(grep -c '==' "$REQUIREMENTS") pinned packages"
 }
 
+# --- 4. libtorch with CUDA (--cuda) ---------------------------------------------
+# The NVIDIA wheels libtorch_cuda.so and its kin load (readelf -d: cublas, cublasLt,
+# cufft, cufile, curand, cusparse, cusparseLt, cudnn, nccl, nvshmem_host; cusparse
+# needs nvJitLink; libtorch_cuda_linalg.so cusolver and libcaffe2_nvrtc.so nvrtc,
+# both loaded on first use), at the versions torch 2.11.0's own requirements pin
+# (cuda-toolkit 13.0.2, nvidia-cudnn-cu13 9.19.0.56, ...). cudart and cupti are the
+# CPU set's.
+CUDA_WHEELS=(
+  "nvidia-cublas==13.1.0.3.*" "nvidia-cufft==12.0.0.61.*" "nvidia-cufile==1.15.1.6.*"
+  "nvidia-curand==10.4.0.35.*" "nvidia-cusolver==12.0.4.66.*" "nvidia-cusparse==12.6.3.3.*"
+  "nvidia-nvjitlink==13.0.88.*" "nvidia-cuda-nvrtc==13.0.88.*"
+  "nvidia-cudnn-cu13==9.19.0.56" "nvidia-cusparselt-cu13==0.8.0"
+  "nvidia-nccl-cu13==2.28.9" "nvidia-nvshmem-cu13==3.4.5"
+)
+# The torch wheel's libraries of the CUDA build (libtorch_global_deps.so and
+# libtorch_python.so are Python's, libshm.so the DataLoader's).
+TORCH_CUDA_LIBS=(libtorch_cuda.so libc10_cuda.so libtorch_nvshmem.so
+  libtorch_cuda_linalg.so libcaffe2_nvrtc.so)
+UNPACKED_CUDA="$CACHE/libtorch-cuda-$TORCH_VERSION-cu130-v1"
+
+# Prints the cached wheel of a requirement `name==version[.*]`, or nothing.
+cached_requirement() {
+  local name="${1%%==*}" version="${1#*==}"
+  cached_wheel "${name//-/_}-${version%.\*}*-py3-none-*x86_64*.whl"
+}
+
+download_cuda_wheels() {
+  local req missing=() found
+  CUDA_WHEEL_FILES=()
+  for req in "${CUDA_WHEELS[@]}"; do
+    found="$(cached_requirement "$req")"
+    if [[ -z "$found" ]]; then missing+=("$req"); else CUDA_WHEEL_FILES+=("$found"); fi
+  done
+  ((${#missing[@]} == 0)) && return
+  log "libtorch-cuda: downloading ${#missing[@]} NVIDIA wheels from PyPI (2.0 GB in all)"
+  local platforms=(--platform manylinux2014_x86_64) v
+  for v in $(seq 12 28); do platforms+=(--platform "manylinux_2_${v}_x86_64"); done
+  python3 -m pip download --quiet --no-deps --only-binary=:all: \
+    --implementation cp --python-version 3.11 --abi cp311 "${platforms[@]}" \
+    --dest "$CACHE/wheels" "${missing[@]}"
+  for req in "${missing[@]}"; do
+    found="$(cached_requirement "$req")"
+    [[ -n "$found" ]] || die "pip download left no wheel for $req in $CACHE/wheels"
+    CUDA_WHEEL_FILES+=("$found")
+  done
+}
+
+# Extracts into argv 1, flat as in the libtorch zip: lib/ with the CPU and CUDA
+# libraries of the torch wheel (argv 2) and every shared library of the NVIDIA wheels
+# (argv 3..; cudnn loads its engines by name from its own folder), include/, share/
+# and version.py. One folder: the binaries' rpath reaches all of them, whatever
+# $ORIGIN the libraries' own rpaths expand to.
+UNPACK_CUDA_PY='
+import os, re, shutil, sys, zipfile
+dest, torch_libs, wheels = sys.argv[1], sys.argv[2].split(), sys.argv[3:]
+so = re.compile(r"^nvidia/[^/]+/lib/[^/]+\.so(\.[0-9.]+)?$")
+for wheel in wheels:
+    with zipfile.ZipFile(wheel) as z:
+        for info in z.infolist():
+            n = info.filename
+            if n.startswith(("torch/include/", "torch/share/")) or n == "torch/version.py":
+                target = os.path.join(dest, n[len("torch/"):])
+            elif n in {f"torch/lib/{l}" for l in torch_libs}:
+                target = os.path.join(dest, "lib", os.path.basename(n))
+            elif so.match(n):
+                target = os.path.join(dest, "lib", os.path.basename(n))
+            else:
+                continue
+            if n.endswith("/"):
+                continue
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            with z.open(info) as src, open(target, "wb") as out:  # checks the CRC
+                shutil.copyfileobj(src, out, 1 << 20)
+'
+
+libtorch_cuda() {
+  local dest="$DEPS/libtorch-cuda"
+  if [[ ! -f "$UNPACKED_CUDA/.complete" ]]; then
+    download_wheels
+    download_cuda_wheels
+    log "libtorch-cuda: unpacking into $UNPACKED_CUDA (3.6 GB)"
+    local need=$((4500 * 1024)) avail # KiB: the unpacked size and some room
+    avail="$(df -Pk "$CACHE" | awk 'NR == 2 {print $4}')"
+    ((avail > need)) || die "libtorch-cuda needs about 4.5 GB free in $CACHE, $((avail / 1024)) MB left"
+    rm -rf -- "$UNPACKED_CUDA" "$UNPACKED_CUDA".tmp.*
+    local tmp="$UNPACKED_CUDA.tmp.$$"
+    mkdir -p "$tmp"
+    python3 -c "$UNPACK_CUDA_PY" "$tmp" "${TORCH_LIBS[*]} ${TORCH_CUDA_LIBS[*]}" \
+      "${WHEELS[@]}" "${CUDA_WHEEL_FILES[@]}" \
+      || die "unpacking failed; if a wheel is damaged, delete it from $CACHE/wheels and rerun"
+    local name
+    for name in "${TORCH_LIBS[@]}" "${TORCH_CUDA_LIBS[@]}" "${CUDA_LIBS[@]}"; do
+      [[ -f "$tmp/lib/$name" ]] || die "the wheels have no $name"
+    done
+    ln -s libgomp.so.1 "$tmp/lib/libgomp.so" # torch-sys passes -lgomp
+    sed -n "s/^__version__ = '\(.*\)'$/\1/p" "$tmp/version.py" >"$tmp/build-version"
+    printf '%s\n' "${WHEELS[@]##*/}" "${CUDA_WHEEL_FILES[@]##*/}" >"$tmp/.complete"
+    mv -T -- "$tmp" "$UNPACKED_CUDA"
+  fi
+  link "$UNPACKED_CUDA" "$dest"
+  # Every library libtorch_cuda.so needs must resolve from the folder alone, as the
+  # rpath of a CUDA build will (libcuda.so.1 is the driver's, loaded when a GPU is
+  # used, and may be missing here).
+  local unresolved
+  unresolved="$(env -u LD_LIBRARY_PATH ldd "$dest/lib/libtorch_cuda.so" \
+    | grep 'not found' || true)"
+  [[ -z "$unresolved" ]] || die "libtorch_cuda.so has unresolved libraries:"$'\n'"$unresolved"
+  log "libtorch-cuda: $(cat "$dest/build-version") (CUDA) at .deps/libtorch-cuda, $(du -sh -L "$dest/lib" | cut -f1) of libraries; build with scripts/cargo_cuda.sh"
+}
+
 [[ "$(uname -sm)" == "Linux x86_64" ]] || die "only Linux x86_64 is supported (the torch wheel is manylinux x86_64)"
 debian_packages
 mkdir -p "$CACHE" "$DEPS"
@@ -234,4 +362,5 @@ if command -v flock >/dev/null 2>&1; then
 fi
 libtorch
 venv
+if [[ "$CUDA" == 1 ]]; then libtorch_cuda; fi
 log "done"
