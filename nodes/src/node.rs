@@ -1,7 +1,6 @@
 //! What both nodes share: their error type, start-up (parameters, tracing, the
 //! model), the shutdown flag and the receive loop helpers.
 
-use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -138,9 +137,13 @@ pub fn torch_threads_from_env() -> Option<i32> {
 }
 
 /// Loads the model of a node: `model_config` (YAML), `weights` (empty: the seeded
-/// untrained weights, with a warning), `device`. libtorch's intra-op threads: see
-/// [`torch_threads_from_env`] (one per node unless `V2XPNP_TORCH_THREADS` says
-/// otherwise).
+/// untrained weights, with a warning), `device` (`cuda` without a GPU, or in a
+/// CPU-only build, fails with the reason: never a silent fall-back to the CPU).
+/// Relative `model_config` and `weights` paths are taken from the working directory,
+/// else from the shipped files ([`v2xpnp_ros::share::resolve_user_path`]: the source
+/// tree, or `PREFIX/share/v2xpnp` of an installed release). libtorch's intra-op
+/// threads: see [`torch_threads_from_env`] (one per node unless
+/// `V2XPNP_TORCH_THREADS` says otherwise).
 ///
 /// # Errors
 ///
@@ -150,10 +153,13 @@ pub fn load_runtime(model_config: &str, weights: &str, device: &str) -> Result<R
         tch::set_num_threads(n);
     }
     let model = |context: String| move |source| NodeError::Model { context, source };
-    let cfg = ModelConfig::load(Path::new(model_config))
-        .map_err(model(format!("model_config {model_config}")))?;
-    let device =
-        v2xpnp_models::device::parse_device(device).map_err(model(format!("device {device}")))?;
+    let device = v2xpnp_models::device::parse_device(device)
+        .map_err(model("parameter `device`".to_owned()))?;
+    let config_path = v2xpnp_ros::share::resolve_user_path(model_config);
+    let cfg = ModelConfig::load(&config_path)
+        .map_err(model(format!("model_config {}", config_path.display())))?;
+    let weights_file = v2xpnp_ros::share::resolve_user_path(weights);
+    let weights = weights_file.to_string_lossy();
     let weights_path = if weights.is_empty() {
         tracing::warn!(
             "no `weights` given: running the untrained (seeded) network; detections are \
@@ -161,10 +167,12 @@ pub fn load_runtime(model_config: &str, weights: &str, device: &str) -> Result<R
         );
         None
     } else {
-        Some(Path::new(weights))
+        Some(weights_file.as_path())
     };
-    Runtime::load(&cfg, weights_path, device, FusionMode::Attention)
-        .map_err(model(format!("weights {weights:?} for {model_config}")))
+    Runtime::load(&cfg, weights_path, device, FusionMode::Attention).map_err(model(format!(
+        "weights {weights:?} for {}",
+        config_path.display()
+    )))
 }
 
 /// A flag set by SIGINT or SIGTERM (a second one of either exits at once).

@@ -8,6 +8,8 @@
 //!   place a topic name is spelled.
 //! - [`launch`]: the ROS 2 launch YAML format resolved into the processes that
 //!   `v2xpnp launch` starts.
+//! - [`share`]: where the shipped files (launch files, parameters, model configs,
+//!   weights, the sample bag) are, in the source tree or an installed prefix.
 //!
 //! Must not depend on: tch, iceoryx2, ros2-client / rustdds, tokio, or any other
 //! v2xpnp crate but `v2xpnp-msgs` (`scripts/check_forbidden_deps.sh` checks it).
@@ -15,6 +17,7 @@
 pub mod launch;
 pub mod params;
 pub mod qos;
+pub mod share;
 pub mod topics;
 
 pub use qos::{Durability, History, Liveliness, Qos, QosDuration, Reliability};

@@ -6,7 +6,7 @@
 //! (`--track-gate-m`, `--track-max-missed`: [`v2xpnp_pipeline::tracking`]).
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{bail, Context as _, Result};
 use clap::Args;
@@ -18,33 +18,9 @@ use v2xpnp_vocab::CollaborationMode;
 
 /// A file of the source tree or install (`$V2XPNP_SHARE_DIR`, an install's
 /// `share/v2xpnp`, the source tree above the executable, the tree this was built
-/// from).
+/// from): [`v2xpnp_ros::share::share_path`].
 pub fn share_path(rel: &str) -> PathBuf {
-    if let Ok(dir) = std::env::var("V2XPNP_SHARE_DIR") {
-        if !dir.is_empty() {
-            return Path::new(&dir).join(rel);
-        }
-    }
-    if let Some(exe_dir) = std::env::current_exe()
-        .ok()
-        .and_then(|e| e.parent().map(Path::to_path_buf))
-    {
-        if let Some(prefix) = exe_dir.parent() {
-            let installed = prefix.join("share").join("v2xpnp").join(rel);
-            if installed.exists() {
-                return installed;
-            }
-        }
-        for dir in exe_dir.ancestors().skip(1) {
-            if dir.join("launch_yaml").is_dir() && dir.join("Cargo.toml").is_file() {
-                return dir.join(rel);
-            }
-        }
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .map(|p| p.join(rel))
-        .unwrap_or_else(|| PathBuf::from(rel))
+    v2xpnp_ros::share::share_path(rel)
 }
 
 /// `v2xpnp eval`.

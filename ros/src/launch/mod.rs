@@ -214,28 +214,7 @@ impl LaunchOptions {
 }
 
 fn default_share_dir(env: &BTreeMap<String, String>, exe_dir: Option<&Path>) -> PathBuf {
-    if let Some(dir) = env.get("V2XPNP_SHARE_DIR").filter(|d| !d.is_empty()) {
-        return PathBuf::from(dir);
-    }
-    if let Some(exe_dir) = exe_dir {
-        if let Some(prefix) = exe_dir.parent() {
-            let installed = prefix.join("share").join("v2xpnp");
-            if installed.is_dir() {
-                return installed;
-            }
-        }
-        // A source tree: target/release/v2xpnp or target/release/deps/test-binary.
-        for dir in exe_dir.ancestors().skip(1) {
-            if dir.join("launch_yaml").is_dir() && dir.join("Cargo.toml").is_file() {
-                return dir.to_path_buf();
-            }
-        }
-    }
-    // The source tree this crate was built from.
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| PathBuf::from("."))
+    crate::share::share_dir_from(env, exe_dir)
 }
 
 /// A resolved launch file: its arguments and the processes to start, in order.
