@@ -2,11 +2,14 @@
 //! and encode the newest sweep, warp and fuse 5 history frames, compress) plus the
 //! ego's `EgoFusion` over 4 agents, with random weights (speed does not depend on them).
 //!
-//! Run: `cargo bench -p v2xpnp-models --bench step -- [lite|paper] [points] [iterations]`.
+//! Run: `cargo bench -p v2xpnp-models --bench step -- [lite|paper] [points] [iterations]
+//! [--device=cpu|cuda|cuda:N]` (default cpu; a CUDA device without a GPU or in a
+//! CPU-only build fails with the reason, as everywhere: `device::parse_device`).
 
 use std::time::Instant;
 
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Kind, Tensor};
+use v2xpnp_models::device::parse_device;
 use v2xpnp_models::map::{MapBatch, MapInput, MapPolyline};
 use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
 use v2xpnp_models::ModelConfig;
@@ -16,6 +19,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .skip(1)
         .filter(|a| !a.starts_with("--"))
         .collect();
+    let device = parse_device(device_arg().as_deref().unwrap_or("cpu"))?;
     let cfg = match args.first().map(String::as_str).unwrap_or("lite") {
         "paper" => ModelConfig::paper(),
         _ => ModelConfig::lite(),
@@ -24,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let iterations: usize = args.get(2).map_or(Ok(10), |s| s.parse())?;
     let _guard = tch::no_grad_guard();
     tch::manual_seed(0);
-    let vs = nn::VarStore::new(Device::Cpu);
+    let vs = nn::VarStore::new(device);
     let net = V2xpnp::new(&vs, &cfg, FusionMode::Attention)?;
     let params: i64 = vs
         .trainable_variables()
@@ -62,8 +66,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect();
     let ages = Tensor::from_slice(&(0..t).map(|k| (t - 1 - k) as f32 * 0.5).collect::<Vec<_>>())
-        .view([1, t as i64]);
-    let frame_mask = mask_tensor(&[vec![true; t]], Device::Cpu)?;
+        .view([1, t as i64])
+        .to_device(device);
+    let frame_mask = mask_tensor(&[vec![true; t]], device)?;
 
     // A crossroads-like map: 8 lanes each way in x and y, 1 m spacing, driving lanes
     // and boundaries (about what the simulator's vc map holds in range).
@@ -91,7 +96,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let sent = net.agent.compress(&fused)?;
         let t2 = Instant::now();
         let map_input = MapInput::build(&polylines, (0.0, 0.0, 0.0), &cfg.grid, &cfg.map)?;
-        let map = MapBatch::from_inputs(&[&map_input])?;
+        let map = MapBatch::from_inputs(&[&map_input])?.to_device(device)?;
         let n = 4;
         let copies: Vec<Tensor> = (0..n).map(|_| sent.shallow_clone()).collect();
         let features = Tensor::stack(&copies, 1);
@@ -106,8 +111,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     }
                 })
                 .collect()],
-            agent_types: Tensor::from_slice(&[0i64, 0, 1, 1]).view([1, 4]),
-            agent_mask: mask_tensor(&[vec![true; n]], Device::Cpu)?,
+            agent_types: Tensor::from_slice(&[0i64, 0, 1, 1])
+                .view([1, 4])
+                .to_device(device),
+            agent_mask: mask_tensor(&[vec![true; n]], device)?,
             map: Some(&map),
         };
         let out = net.ego.forward_t(&input, false)?;
@@ -123,7 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         v[v.len() / 2]
     };
     println!(
-        "{} config, {} parameters, {} points, grid {} x {} features, {} threads, {} iterations (medians):",
+        "{} config on {device:?}, {} parameters, {} points, grid {} x {} features, {} threads, {} iterations (medians):",
         cfg.name,
         params,
         points,
@@ -141,4 +148,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("  step total                     {:8.1} ms", median(d));
     Ok(())
+}
+
+/// `--device=NAME` (cargo bench passes `--bench` too, so flags are `--name=value`).
+fn device_arg() -> Option<String> {
+    std::env::args().find_map(|a| a.strip_prefix("--device=").map(str::to_owned))
 }

@@ -3,10 +3,13 @@
 use crate::error::ModelError;
 
 /// Parses a device as given on a command line or in a config: `cpu`, `cuda` (the first
-/// GPU) or `cuda:N`.
+/// GPU) or `cuda:N`. The one parser of devices: the nodes (`device` parameter),
+/// `v2xpnp train` / `eval` (`--device`) and the benches (`--device=`) all call it.
 ///
 /// CUDA devices are checked against what libtorch sees, so a CPU-only build or a
-/// machine without a GPU fails here, with the reason, rather than at the first tensor.
+/// machine without a GPU fails here, with the reason
+/// ([`cuda_unavailable_reason`]), rather than at the first tensor or, worse, by
+/// running on the CPU.
 ///
 /// ```
 /// use v2xpnp_models::device::parse_device;
@@ -28,7 +31,10 @@ pub fn parse_device(s: &str) -> Result<tch::Device, ModelError> {
         },
     };
     if !tch::Cuda::is_available() {
-        return Err(ModelError::CudaUnavailable { spec: s.to_owned() });
+        return Err(ModelError::CudaUnavailable {
+            spec: s.to_owned(),
+            reason: cuda_unavailable_reason(),
+        });
     }
     let count = usize::try_from(tch::Cuda::device_count()).unwrap_or(0);
     if index >= count {
@@ -38,6 +44,53 @@ pub fn parse_device(s: &str) -> Result<tch::Device, ModelError> {
         });
     }
     Ok(tch::Device::Cuda(index))
+}
+
+/// The path of a shared library this process has loaded whose file name starts with
+/// `prefix` (`libtorch_cuda.so`), from `/proc/self/maps`.
+fn loaded_library(prefix: &str) -> Option<String> {
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    maps.lines()
+        .filter_map(|l| l.split_whitespace().nth(5))
+        .find(|path| {
+            path.rsplit('/')
+                .next()
+                .is_some_and(|name| name.starts_with(prefix))
+        })
+        .map(str::to_owned)
+}
+
+/// Whether this process links libtorch's CUDA backend (`libtorch_cuda.so` is loaded):
+/// a build made with `scripts/cargo_cuda.sh` against `.deps/libtorch-cuda`, or against
+/// any libtorch with CUDA. The default build (`.deps/libtorch`) is CPU-only.
+pub fn links_libtorch_cuda() -> bool {
+    loaded_library("libtorch_cuda.so").is_some()
+}
+
+/// Why libtorch sees no CUDA device, for [`ModelError::CudaUnavailable`]: a CPU-only
+/// build (and how to make one with CUDA), or a CUDA build without an NVIDIA driver, or
+/// with a driver that reports no usable GPU (`CUDA_VISIBLE_DEVICES` named when set).
+pub fn cuda_unavailable_reason() -> String {
+    let Some(torch_cuda) = loaded_library("libtorch_cuda.so") else {
+        return "this build links libtorch for the CPU only (no libtorch_cuda.so loaded); \
+                a CUDA build comes from `scripts/setup.sh --cuda` and \
+                `scripts/cargo_cuda.sh build --release ...` in the source tree"
+            .to_owned();
+    };
+    let hidden = std::env::var("CUDA_VISIBLE_DEVICES")
+        .map(|v| format!(" (CUDA_VISIBLE_DEVICES={v:?})"))
+        .unwrap_or_default();
+    if loaded_library("libcuda.so").is_none() {
+        format!(
+            "this build links {torch_cuda}, but no NVIDIA driver is installed \
+             (libcuda.so.1 could not be loaded): no GPU on this machine{hidden}"
+        )
+    } else {
+        format!(
+            "this build links {torch_cuda} and the NVIDIA driver is loaded, but it \
+             reports no usable GPU{hidden}"
+        )
+    }
 }
 
 #[cfg(test)]
@@ -79,7 +132,27 @@ mod tests {
                     matches!(err, Err(ModelError::CudaUnavailable { .. })),
                     "{err:?}"
                 );
+                let text = err.map(|_| ()).unwrap_err().to_string();
+                assert!(
+                    text.starts_with(&format!("device {spec:?}: CUDA is not available: ")),
+                    "{text}"
+                );
+                assert!(text.ends_with("; use device cpu"), "{text}");
             }
+        }
+    }
+
+    /// The reason names what this build links: the default build (.deps/libtorch)
+    /// has no libtorch_cuda.so; a `scripts/cargo_cuda.sh` build loads it.
+    #[test]
+    fn the_reason_says_whether_this_build_links_libtorch_cuda() {
+        let reason = cuda_unavailable_reason();
+        if links_libtorch_cuda() {
+            assert!(reason.contains("libtorch_cuda.so"), "{reason}");
+            assert!(!reason.contains("for the CPU only"), "{reason}");
+        } else {
+            assert!(reason.contains("for the CPU only"), "{reason}");
+            assert!(reason.contains("scripts/setup.sh --cuda"), "{reason}");
         }
     }
 

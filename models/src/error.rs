@@ -9,14 +9,15 @@ pub enum ModelError {
         /// The string as given.
         spec: String,
     },
-    /// A CUDA device was asked for, but libtorch sees no CUDA device.
-    #[error(
-        "device {spec:?}: CUDA is not available (no GPU visible, or this build links \
-         libtorch CPU-only: .deps/libtorch from scripts/setup.sh has no libtorch_cuda.so)"
-    )]
+    /// A CUDA device was asked for, but libtorch sees no CUDA device: never a silent
+    /// fall-back to the CPU.
+    #[error("device {spec:?}: CUDA is not available: {reason}; use device cpu")]
     CudaUnavailable {
         /// The string as given.
         spec: String,
+        /// Why: a CPU-only build, or no GPU or driver (see
+        /// [`crate::device::cuda_unavailable_reason`]).
+        reason: String,
     },
     /// A CUDA device index past the devices libtorch sees.
     #[error("device {spec:?}: only {count} CUDA device(s) visible")]

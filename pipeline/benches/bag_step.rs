@@ -5,8 +5,10 @@
 //! compresses only its new frame, the ego fuses every agent's `T` frames over time and
 //! then over agents.
 //!
-//! Run: `cargo bench -p v2xpnp-pipeline --bench bag_step -- BAG WEIGHTS [steps]`
-//! (default: bags/sample_vc.mcap, models/weights/lite.safetensors).
+//! Run: `cargo bench -p v2xpnp-pipeline --bench bag_step -- BAG WEIGHTS [steps]
+//! [--device=cpu|cuda|cuda:N]` (default: bags/sample_vc.mcap,
+//! models/weights/lite.safetensors, cpu; a CUDA device without a GPU or in a CPU-only
+//! build fails with the reason: `v2xpnp_models::device::parse_device`).
 
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
@@ -32,13 +34,13 @@ fn main() -> anyhow::Result<()> {
         .get(1)
         .map_or(root.join("models/weights/lite.safetensors"), PathBuf::from);
     let max_steps: usize = args.get(2).map_or(Ok(usize::MAX), |s| s.parse())?;
+    // `--device=NAME` (cargo bench passes `--bench` too, so flags are `--name=value`).
+    let device = std::env::args()
+        .find_map(|a| a.strip_prefix("--device=").map(str::to_owned))
+        .unwrap_or_else(|| "cpu".to_owned());
+    let device = v2xpnp_models::device::parse_device(&device)?;
     let cfg = ModelConfig::lite();
-    let rt = Runtime::load(
-        &cfg,
-        Some(&weights),
-        tch::Device::Cpu,
-        FusionMode::Attention,
-    )?;
+    let rt = Runtime::load(&cfg, Some(&weights), device, FusionMode::Attention)?;
     let bag = ScenarioBag::open(&bag_path)?;
     let map = bag.map.as_ref().map(map_polylines);
     let sample_cfg = SampleConfig {
