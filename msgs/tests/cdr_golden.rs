@@ -790,3 +790,42 @@ fn float64_stamped_is_time_then_an_aligned_float64() {
         "tier4_debug_msgs::msg::dds_::Float64Stamped_"
     );
 }
+
+#[test]
+fn rosout_log_is_time_level_strings_and_a_line() {
+    use v2xpnp_msgs::rcl_interfaces::Log;
+    let value = Log {
+        stamp: Time { sec: 1, nanosec: 2 },
+        level: Log::WARN,
+        name: "cav1.agent_node".into(),
+        msg: "hi".into(),
+        file: "a.rs".into(),
+        function: "f".into(),
+        line: 7,
+    };
+    let parts: &[&[u8]] = &[
+        &LE,
+        &[0x01, 0x00, 0x00, 0x00], //  0 stamp.sec 1
+        &[0x02, 0x00, 0x00, 0x00], //  4 stamp.nanosec 2
+        &[30],                     //  8 level: uint8 WARN
+        &[0x00, 0x00, 0x00],       //  9 padding to 4
+        &[0x10, 0x00, 0x00, 0x00], // 12 name length: 15 + NUL
+        b"cav1.agent_node\0",      // 16 name
+        &[0x03, 0x00, 0x00, 0x00], // 32 msg length: 2 + NUL
+        b"hi\0",                   // 36 msg
+        &[0x00],                   // 39 padding to 4
+        &[0x05, 0x00, 0x00, 0x00], // 40 file length: 4 + NUL
+        b"a.rs\0",                 // 44 file
+        &[0x00, 0x00, 0x00],       // 49 padding to 4
+        &[0x02, 0x00, 0x00, 0x00], // 52 function length: 1 + NUL
+        b"f\0",                    // 56 function
+        &[0x00, 0x00],             // 58 padding to 4
+        &[0x07, 0x00, 0x00, 0x00], // 60 line 7; 64 bytes in all
+    ];
+    golden(&value, &parts.concat());
+    assert_eq!(
+        (Log::DEBUG, Log::INFO, Log::WARN, Log::ERROR, Log::FATAL),
+        (10, 20, 30, 40, 50)
+    );
+    assert_eq!(Log::DDS_TYPE_NAME, "rcl_interfaces::msg::dds_::Log_");
+}

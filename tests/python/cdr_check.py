@@ -52,6 +52,7 @@ STANDARD = {
     "visualization_msgs",
     "unique_identifier_msgs",
     "diagnostic_msgs",
+    "rcl_interfaces",
 }
 
 INTS = {"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32",
