@@ -518,29 +518,6 @@ pub fn sinusoidal_2d(
     Ok(Tensor::f_cat(&[x, y], -1)?)
 }
 
-/// Prints the best of `reps` runs of `f` (after one warm-up run), for the ignored
-/// timing tests (`cargo test --release -p v2xpnp-models timing -- --ignored
-/// --nocapture`).
-#[cfg(test)]
-pub(crate) fn time_it(label: &str, reps: usize, mut f: impl FnMut()) {
-    let _guard = tch::no_grad_guard();
-    if let Some(n) = std::env::var("TIMING_THREADS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-    {
-        tch::set_num_threads(n);
-    }
-    f();
-    let best = (0..reps.max(1))
-        .map(|_| {
-            let t = std::time::Instant::now();
-            f();
-            t.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    println!("timing {label}: {:.1} ms (best of {reps})", best * 1e3);
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

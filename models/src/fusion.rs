@@ -663,42 +663,4 @@ mod tests {
         let v: Vec<f32> = Vec::try_from(y.flatten(0, -1)).unwrap();
         assert_eq!(v, vec![3.0, -2.0, 0.0]);
     }
-
-    #[test]
-    #[ignore = "timing, run with --ignored --nocapture"]
-    fn timing_lite_and_paper() {
-        for cfg in [ModelConfig::lite(), ModelConfig::paper()] {
-            let c = cfg.backbone.out_channels;
-            let (h, w) = (cfg.grid.feature_rows(), cfg.grid.feature_cols());
-            let vs = nn::VarStore::new(Device::Cpu);
-            let m = MultiAgentAttention::new(vs.root() / "f", &cfg.fusion, c).unwrap();
-            for n in [4i64, cfg.fusion.max_agents as i64] {
-                let x = Tensor::randn([1, n, c, h, w], CPU);
-                let t = Tensor::from_slice(&[0i64, 0, 1, 0, 1][..n as usize]).view([1, n]);
-                let a = Tensor::ones([1, n], (Kind::Bool, Device::Cpu));
-                let cm = Tensor::ones([1, n, 1, h, w], (Kind::Bool, Device::Cpu));
-                crate::attention::time_it(
-                    &format!("multi-agent {} [1, {n}, {c}, {h}, {w}]", cfg.name),
-                    3,
-                    || {
-                        let _ = m.forward_t(&x, &t, &a, &cm, false).unwrap();
-                    },
-                );
-                crate::attention::time_it(
-                    &format!("multi-agent ego only {} [1, {n}, {c}, {h}, {w}]", cfg.name),
-                    3,
-                    || {
-                        let _ = m.forward_ego_t(&x, &t, &a, &cm, false).unwrap();
-                    },
-                );
-                crate::attention::time_it(
-                    &format!("max fusion {} [1, {n}, {c}, {h}, {w}]", cfg.name),
-                    3,
-                    || {
-                        let _ = max_fusion(&x, &cm).unwrap();
-                    },
-                );
-            }
-        }
-    }
 }

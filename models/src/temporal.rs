@@ -303,32 +303,4 @@ mod tests {
             .forward_t(&x, &ages(1, 3), &mask.to_kind(Kind::Float), false)
             .is_err());
     }
-
-    #[test]
-    #[ignore = "timing, run with --ignored --nocapture"]
-    fn timing_lite_and_paper() {
-        for cfg in [ModelConfig::lite(), ModelConfig::paper()] {
-            let c = cfg.backbone.out_channels;
-            let (h, w) = (cfg.grid.feature_rows(), cfg.grid.feature_cols());
-            let t = cfg.temporal.history_frames as i64;
-            let (_vs, m) = block(&cfg, c);
-            let x = Tensor::randn([1, t, c, h, w], (Kind::Float, Device::Cpu));
-            let mask = Tensor::ones([1, t], (Kind::Bool, Device::Cpu));
-            let a = ages(1, t);
-            crate::attention::time_it(
-                &format!("temporal {} [1, {t}, {c}, {h}, {w}]", cfg.name),
-                5,
-                || {
-                    let _ = m.forward_t(&x, &a, &mask, false).unwrap();
-                },
-            );
-            crate::attention::time_it(
-                &format!("temporal {} one frame of [1, {t}, {c}, {h}, {w}]", cfg.name),
-                5,
-                || {
-                    let _ = m.forward_frame_t(&x, &a, &mask, 0, false).unwrap();
-                },
-            );
-        }
-    }
 }

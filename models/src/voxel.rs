@@ -41,8 +41,8 @@
 //! No hashing: one dense `u32` table over the `H0 x W0` grid (points per cell, then
 //! cell -> pillar), a branch-free cell computation, two passes over the points (the
 //! second reuses the first one's cells) and one over the pillars. A 220k-point
-//! cloud takes a few milliseconds (see the ignored test `voxelize_speed_220k`);
-//! [`Voxelizer::voxelize_into`] reuses the output's buffers between frames.
+//! cloud takes a few milliseconds (`cargo bench -p v2xpnp-models --bench components --
+//! voxelize`); [`Voxelizer::voxelize_into`] reuses the output's buffers between frames.
 
 use tch::{Device, Kind, Tensor};
 
@@ -668,87 +668,5 @@ mod tests {
         .unwrap();
         assert!(empty.is_empty());
         assert_eq!(empty.features.size(), vec![0, 4, PILLAR_FEATURES as i64]);
-    }
-
-    /// A spinning-LiDAR-like cloud: `rings x azimuths` points in scan order.
-    pub(crate) fn synthetic_cloud(rings: usize, azimuths: usize) -> (Vec<[f32; 3]>, Vec<f32>) {
-        let mut pts = Vec::with_capacity(rings * azimuths);
-        let mut inten = Vec::with_capacity(rings * azimuths);
-        for a in 0..azimuths {
-            let az = a as f32 / azimuths as f32 * std::f32::consts::TAU;
-            for r in 0..rings {
-                // Elevations from -25 to +3 degrees; sensor 1.8 m above the ground.
-                let el = (-25.0 + 28.0 * r as f32 / rings as f32).to_radians();
-                let range = if el < -0.01 {
-                    (1.8 / -el.tan()).min(120.0)
-                } else {
-                    60.0 + r as f32
-                };
-                let z = (range * el.tan()).max(-1.8);
-                pts.push([range * az.cos(), range * az.sin(), z]);
-                inten.push((a % 7) as f32 / 7.0);
-            }
-        }
-        (pts, inten)
-    }
-
-    #[test]
-    #[ignore = "timing: cargo test --release -p v2xpnp-models voxelize_speed -- --ignored --nocapture"]
-    fn voxelize_speed_220k() {
-        let (scan, scan_i) = synthetic_cloud(64, 3440);
-        // The same number of points spread uniformly over the grid, in random order
-        // (the worst case for memory locality).
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
-        let uniform: Vec<[f32; 3]> = (0..scan.len())
-            .map(|_| {
-                [
-                    next() * 140.0 - 70.0,
-                    next() * 80.0 - 40.0,
-                    next() * 4.0 - 3.0,
-                ]
-            })
-            .collect();
-        let clouds = [
-            ("scan order", scan, scan_i.clone()),
-            ("uniform random", uniform, scan_i),
-        ];
-        for (cfg, (what, pts, inten)) in [ModelConfig::paper(), ModelConfig::lite()]
-            .into_iter()
-            .flat_map(|c| clouds.iter().map(move |cl| (c.clone(), cl)))
-        {
-            let v = Voxelizer::new(&cfg.grid, &cfg.pillars);
-            let _ = v.voxelize(pts, inten).unwrap();
-            let runs = 20;
-            let t0 = std::time::Instant::now();
-            let mut p = Pillars::default();
-            for _ in 0..runs {
-                p = v.voxelize(pts, inten).unwrap();
-            }
-            let dt = t0.elapsed() / runs;
-            let t0 = std::time::Instant::now();
-            for _ in 0..runs {
-                v.voxelize_into(pts, inten, &mut p).unwrap();
-            }
-            let dt_reuse = t0.elapsed() / runs;
-            let t1 = std::time::Instant::now();
-            let t = p.to_tensors(Device::Cpu).unwrap();
-            let dt_t = t1.elapsed();
-            println!(
-                "{} ({what}): {} points -> {} pillars in {:?} fresh, {:?} reusing buffers (+ {:?} to tensors, {} values)",
-                cfg.name,
-                pts.len(),
-                p.len(),
-                dt,
-                dt_reuse,
-                dt_t,
-                t.features.numel()
-            );
-        }
     }
 }

@@ -282,23 +282,4 @@ mod tests {
         assert!(warp_to_ego(&x, &[(0.0, 0.0, 0.0)], &grid()).is_err());
         assert!(warp_to_ego(&x, &[(0.0, 0.0, 0.0), (f64::NAN, 0.0, 0.0)], &grid()).is_err());
     }
-
-    #[test]
-    #[ignore = "timing, run with --ignored --nocapture"]
-    fn timing_lite_and_paper() {
-        for cfg in [ModelConfig::lite(), ModelConfig::paper()] {
-            let c = cfg.backbone.out_channels;
-            let (h, w) = (cfg.grid.feature_rows(), cfg.grid.feature_cols());
-            let x = Tensor::randn([4, c, h, w], (Kind::Float, Device::Cpu));
-            let poses = [
-                (0.0, 0.0, 0.0),
-                (10.0, 2.0, 0.1),
-                (-20.0, 5.0, 1.0),
-                (30.0, -3.0, -0.5),
-            ];
-            crate::attention::time_it(&format!("warp {} [4, {c}, {h}, {w}]", cfg.name), 5, || {
-                let _ = warp_to_ego(&x, &poses, &cfg.grid).unwrap();
-            });
-        }
-    }
 }

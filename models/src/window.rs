@@ -648,33 +648,4 @@ mod tests {
             )
             .is_err());
     }
-
-    #[test]
-    #[ignore = "timing, run with --ignored --nocapture"]
-    fn timing_lite_and_paper() {
-        for cfg in [ModelConfig::lite(), ModelConfig::paper()] {
-            let c = cfg.backbone.out_channels;
-            let (h, w) = (cfg.grid.feature_rows(), cfg.grid.feature_cols());
-            for (heads, n) in [
-                (
-                    SpatialHeads::AfterTemporal,
-                    cfg.temporal.history_frames as i64,
-                ),
-                (SpatialHeads::AfterTemporal, 1),
-                (SpatialHeads::AfterFusion, 4),
-                (SpatialHeads::AfterFusion, 1),
-            ] {
-                let vs = nn::VarStore::new(Device::Cpu);
-                let m = WindowAttention::new(vs.root() / "s", &cfg.spatial, heads, c).unwrap();
-                let x = Tensor::randn([n, c, h, w], (Kind::Float, Device::Cpu));
-                crate::attention::time_it(
-                    &format!("window {} {heads:?} [{n}, {c}, {h}, {w}]", cfg.name),
-                    3,
-                    || {
-                        let _ = m.forward_t(&x, false).unwrap();
-                    },
-                );
-            }
-        }
-    }
 }
