@@ -1,28 +1,61 @@
-//! One-off measurements (not run by default; no timed assertions):
+//! Transport measurements (no timed assertions; these were ignored tests before,
+//! issue 12):
 //!
 //! ```text
-//! cargo test --release -p v2xpnp-nodes --test transport_bench -- --ignored --nocapture --test-threads=1
+//! cargo bench -p v2xpnp-nodes --bench transport                      # all three
+//! cargo bench -p v2xpnp-nodes --bench transport -- iceoryx2 dds_burst
 //! ```
 //!
-//! For iceoryx2 and DDS (the latter inside a private network namespace): the
-//! latency of a 300 KB sample (the size of a BevFeature) published at 20 Hz, and a
-//! 5 MB cloud at 10 Hz for 3 s (delivered count, latency, achieved rate). Latency is
-//! receive time minus the publisher's timestamp, both from this host's clock; the
-//! publisher and subscriber are two transports (nodes, participants) of one process.
+//! - `iceoryx2` and `dds` (the latter inside a private network namespace): the
+//!   latency of a 300 KB sample (the size of a BevFeature) published at 20 Hz (100
+//!   samples), and a 5 MB cloud at 10 Hz for 3 s (delivered count, latency, achieved
+//!   rate). Latency is receive time minus the publisher's timestamp, both from this
+//!   host's clock; the publisher and subscriber are two transports (nodes,
+//!   participants) of one process.
+//! - `dds_burst` (in a namespace of its own): 300 x 500 KB back to back (reliable,
+//!   keep last 300), with DDS's default pacing and without it.
+//!
+//! Each DDS measurement re-executes this binary with `--inside=NAME` in a private
+//! network namespace of its own (`v2xpnp_nodes::netns::command`; root needed).
 
-#![allow(clippy::unwrap_used, clippy::expect_used)]
-
-mod transport_suite;
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
 use std::time::{Duration, Instant};
 
+use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::cdr;
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
+use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_nodes::netns;
 use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
 use v2xpnp_nodes::transport::iceoryx::{IceoryxConfig, IceoryxTransport};
-use v2xpnp_nodes::transport::{Transport, TransportExt};
+use v2xpnp_nodes::transport::{Pacing, Transport, TransportExt};
 use v2xpnp_ros::Qos;
+
+const MEASUREMENTS: [&str; 3] = ["iceoryx2", "dds", "dds_burst"];
+
+/// A cloud whose CDR encoding is about `len` bytes, with a pattern depending on
+/// `seed` (as the transport suite's).
+fn cloud(len: usize, seed: u32) -> PointCloud2 {
+    PointCloud2 {
+        header: Header {
+            stamp: Time {
+                sec: seed as i32,
+                nanosec: 7,
+            },
+            frame_id: format!("cav{seed}/lidar"),
+        },
+        height: 1,
+        width: (len / 16) as u32,
+        point_step: 16,
+        row_step: len as u32,
+        data: (0..len)
+            .map(|i| (i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) as u8)
+            .collect(),
+        is_dense: true,
+        ..PointCloud2::default()
+    }
+}
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
@@ -50,7 +83,7 @@ fn measure(
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(500));
-    let bytes = cdr::encode(&transport_suite::cloud(len, 1)).unwrap();
+    let bytes = cdr::encode(&cloud(len, 1)).unwrap();
     let receiver = std::thread::spawn(move || {
         let mut latencies = Vec::new();
         let end = Instant::now() + period * count as u32 + Duration::from_secs(5);
@@ -94,8 +127,6 @@ fn run_all(name: &str, make: &dyn Fn() -> Box<dyn Transport>) {
     measure(name, &*tp, &*ts, 5_000_000, 30, Duration::from_millis(100));
 }
 
-#[test]
-#[ignore = "a measurement: run with --ignored --nocapture"]
 fn bench_iceoryx2() {
     let config = IceoryxConfig {
         prefix: format!("v2xt_bench_{}_", std::process::id()),
@@ -106,12 +137,7 @@ fn bench_iceoryx2() {
     });
 }
 
-#[test]
-#[ignore = "a measurement: run with --ignored --nocapture"]
 fn bench_dds() {
-    if !netns::isolate("bench_dds") {
-        return;
-    }
     run_all("dds", &|| {
         Box::new(DdsTransport::new(&DdsConfig::default()).unwrap())
     });
@@ -119,13 +145,7 @@ fn bench_dds() {
 
 /// A burst of 300 x 500 KB back to back (reliable, keep last 300), with DDS's
 /// default pacing and without it.
-#[test]
-#[ignore = "a measurement: run with --ignored --nocapture"]
 fn bench_dds_burst() {
-    use v2xpnp_nodes::transport::Pacing;
-    if !netns::isolate("bench_dds_burst") {
-        return;
-    }
     for (label, pacing) in [
         ("paced (default)", Pacing::default()),
         ("unpaced", Pacing::off()),
@@ -146,7 +166,7 @@ fn bench_dds_burst() {
             std::thread::sleep(Duration::from_millis(10));
         }
         std::thread::sleep(Duration::from_millis(500));
-        let bytes = cdr::encode(&transport_suite::cloud(500_000, 2)).unwrap();
+        let bytes = cdr::encode(&cloud(500_000, 2)).unwrap();
         let receiver = std::thread::spawn(move || {
             let mut n = 0;
             while sub
@@ -168,5 +188,58 @@ fn bench_dds_burst() {
         println!(
             "BENCH dds burst {label}: 300 x 500 KB published in {secs:.2} s, received {n}/300"
         );
+    }
+}
+
+/// Runs a DDS measurement in a private network namespace of its own: this binary
+/// again, with `--inside=NAME`.
+fn in_namespace(name: &str) {
+    let exe = std::env::current_exe().unwrap();
+    let status = netns::command(&exe)
+        .arg(format!("--inside={name}"))
+        .status()
+        .unwrap_or_else(|e| panic!("cannot run unshare (util-linux, root needed): {e}"));
+    assert!(
+        status.success(),
+        "{name} failed inside its network namespace ({status})"
+    );
+}
+
+fn main() {
+    let mut inside = None;
+    let mut selected = Vec::new();
+    for a in std::env::args().skip(1) {
+        if let Some(name) = a.strip_prefix("--inside=") {
+            inside = Some(name.to_string());
+        } else if a.starts_with("--") {
+            // `cargo bench` passes `--bench`.
+        } else if MEASUREMENTS.contains(&a.as_str()) {
+            selected.push(a);
+        } else {
+            panic!("unknown measurement {a:?}, expected some of {MEASUREMENTS:?}");
+        }
+    }
+    if let Some(name) = inside {
+        let isolation = netns::Isolation::check();
+        assert!(
+            isolation.is_private(),
+            "--inside={name} outside a private network namespace: {:?}",
+            isolation.problems()
+        );
+        match name.as_str() {
+            "dds" => bench_dds(),
+            "dds_burst" => bench_dds_burst(),
+            other => panic!("--inside={other}: expected dds or dds_burst"),
+        }
+        return;
+    }
+    if selected.is_empty() {
+        selected = MEASUREMENTS.iter().map(|m| m.to_string()).collect();
+    }
+    for m in &selected {
+        match m.as_str() {
+            "iceoryx2" => bench_iceoryx2(),
+            name => in_namespace(name),
+        }
     }
 }
