@@ -465,6 +465,8 @@ mod tests {
         cfg.grid.voxel_m = 1.0;
         cfg.pillars.max_points_per_pillar = max_points;
         cfg.pillars.max_pillars = max_pillars;
+        // The tests of the cap keep the first points (lite.yaml ships `even`).
+        cfg.pillars.sampling = PointSampling::First;
         Voxelizer::new(&cfg.grid, &cfg.pillars)
     }
 
