@@ -199,6 +199,17 @@ impl Qos {
         }
     }
 
+    /// rcl's `/rosout` profile (`rcl_qos_profile_rosout_default`, Humble and later):
+    /// keep last 1000, reliable, transient local, lifespan 10 s, so a late
+    /// subscriber (`ros2 topic echo /rosout`, rqt_console) gets the recent lines.
+    pub fn rosout() -> Self {
+        Self {
+            durability: Durability::TransientLocal,
+            lifespan: QosDuration { sec: 10, nsec: 0 },
+            ..Self::reliable(1000)
+        }
+    }
+
     /// The profiles as the YAML string rosbag2 stores in an MCAP channel's metadata
     /// under `offered_qos_profiles`.
     pub fn profiles_to_yaml(profiles: &[Qos]) -> String {

@@ -16,10 +16,15 @@
 //! | `/<ego>/perception/objects` | autoware_perception_msgs/PredictedObjects | reliable 10 |
 //! | `/<ego>/perception/markers` | visualization_msgs/MarkerArray | reliable 10 |
 //! | `/diagnostics` | diagnostic_msgs/DiagnosticArray | reliable 10 |
+//! | `/rosout` | rcl_interfaces/msg/Log | transient local, reliable 1000, lifespan 10 s ([`Qos::rosout`]) |
 //!
 //! Each node also publishes `~/debug/processing_time_ms` (tier4_debug_msgs/
 //! Float64Stamped, [`PROCESSING_TIME`]), a private name (`/cav1/agent_node/debug/..`)
-//! that this table does not match.
+//! that this table does not match. Over DDS the agent and fusion nodes also publish
+//! their log lines on `/rosout` and serve the ROS 2 parameter services
+//! `~/list_parameters`, `~/get_parameters`, `~/get_parameter_types`,
+//! `~/describe_parameters`, `~/set_parameters` and `~/set_parameters_atomically`
+//! (rcl_interfaces/srv; [`PARAMETER_SERVICES`]).
 
 use crate::Qos;
 use v2xpnp_msgs::{type_info, TypeInfo};
@@ -52,6 +57,19 @@ pub const DIAGNOSTICS: &str = "/diagnostics";
 /// Per node, private: `tier4_debug_msgs/Float64Stamped`, the step's processing time
 /// in milliseconds (Autoware's `~/debug/processing_time_ms`).
 pub const PROCESSING_TIME: &str = "~/debug/processing_time_ms";
+
+/// `rcl_interfaces/msg/Log`: every node's log lines (rcl's `/rosout`).
+pub const ROSOUT: &str = "/rosout";
+/// The ROS 2 parameter services of a node, private (`~/list_parameters` is
+/// `/cav1/agent_node/list_parameters`), with their `rcl_interfaces/srv` types.
+pub const PARAMETER_SERVICES: &[(&str, &str)] = &[
+    ("list_parameters", "ListParameters"),
+    ("get_parameters", "GetParameters"),
+    ("get_parameter_types", "GetParameterTypes"),
+    ("describe_parameters", "DescribeParameters"),
+    ("set_parameters", "SetParameters"),
+    ("set_parameters_atomically", "SetParametersAtomically"),
+];
 
 /// `/<agent>/<suffix>`: a per-agent topic's absolute name.
 pub fn agent_topic(agent: &str, suffix: &str) -> String {
@@ -137,6 +155,12 @@ pub const WELL_KNOWN: &[WellKnown] = &[
         per_agent: false,
         type_name: "diagnostic_msgs/msg/DiagnosticArray",
         qos: reliable10,
+    },
+    WellKnown {
+        pattern: ROSOUT,
+        per_agent: false,
+        type_name: "rcl_interfaces/msg/Log",
+        qos: Qos::rosout,
     },
     WellKnown {
         pattern: LIDAR_POINTS,

@@ -182,6 +182,12 @@ impl NodeConfig {
         self.params.get(name)
     }
 
+    /// Sets one parameter as a later source would (a parameter service at run
+    /// time); [`NodeConfig::typed`] then checks it like any other.
+    pub fn set_param(&mut self, name: &str, param: Param) {
+        self.params.insert(name.to_owned(), param);
+    }
+
     /// The arguments outside `--ros-args`.
     pub fn args(&self) -> &[String] {
         &self.args

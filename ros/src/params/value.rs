@@ -261,6 +261,11 @@ pub enum ParamOrigin {
     },
     /// The node's own declaration (the struct default).
     Default,
+    /// A ROS 2 parameter service call at run time (`~/set_parameters`).
+    Service {
+        /// The service (`/cav1/fusion_node/set_parameters`).
+        service: String,
+    },
 }
 
 impl fmt::Display for ParamOrigin {
@@ -271,6 +276,7 @@ impl fmt::Display for ParamOrigin {
             }
             ParamOrigin::Rule { rule } => write!(f, "set by `-p {rule}`"),
             ParamOrigin::Default => f.write_str("default"),
+            ParamOrigin::Service { service } => write!(f, "set through {service}"),
         }
     }
 }
