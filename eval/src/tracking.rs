@@ -194,6 +194,11 @@ impl Tracker {
         &self.cfg
     }
 
+    /// Changes the settings from the next step on; the tracks are kept.
+    pub fn set_config(&mut self, cfg: TrackerConfig) {
+        self.cfg = cfg;
+    }
+
     /// Forgets every track; ids start again at the first one.
     pub fn reset(&mut self) {
         self.tracks.clear();

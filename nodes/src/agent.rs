@@ -41,6 +41,7 @@
 
 use std::collections::{BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use nalgebra::Isometry3;
@@ -68,6 +69,7 @@ use crate::clock::{Clock, JUMP_BACK_NS};
 use crate::diagnostics::{self, Diagnostics};
 use crate::drops::Drops;
 use crate::node::{check, check_agent, check_transport, drain, Result};
+use crate::parameters::{LiveParams, NodeParams, Settable};
 use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
@@ -226,6 +228,8 @@ pub struct AgentNode<'r> {
     stats: AgentStats,
     last_timing: Option<AgentStepTiming>,
     diag: Diagnostics,
+    /// Parameters set at run time, and the generation applied.
+    live: Option<(Arc<LiveParams<AgentNodeParams>>, u64)>,
 }
 
 impl<'r> AgentNode<'r> {
@@ -334,7 +338,34 @@ impl<'r> AgentNode<'r> {
             stats: AgentStats::default(),
             last_timing: None,
             diag,
+            live: None,
         })
+    }
+
+    /// Follows the parameters in `live` (the parameter services set them): the
+    /// settable ones ([`AgentNodeParams::SETTABLE`]) take effect at the next
+    /// [`AgentNode::spin_once`].
+    pub fn follow(&mut self, live: Arc<LiveParams<AgentNodeParams>>) {
+        self.live = Some((live, 0));
+    }
+
+    /// The parameters in effect (topics resolved).
+    pub fn params(&self) -> &AgentNodeParams {
+        &self.p
+    }
+
+    /// Applies the settable parameters of `live`, if they changed.
+    fn apply_live_params(&mut self) {
+        let Some((live, seen)) = &mut self.live else {
+            return;
+        };
+        let Some(new) = live.changed(seen) else {
+            return;
+        };
+        self.p.intensity_max = new.intensity_max;
+        self.p.tf_timeout_secs = new.tf_timeout_secs;
+        self.p.step_budget_ms = new.step_budget_ms;
+        self.diag.set_budget_ms(self.p.step_budget_ms());
     }
 
     /// What was dropped, by reason.
@@ -360,6 +391,7 @@ impl<'r> AgentNode<'r> {
     /// Only when a subscription fails for good; bad input is dropped and counted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
+        self.apply_live_params();
         self.watch.poll(Instant::now());
         if self.diag.due(Instant::now()) {
             self.publish_diagnostics();
@@ -1054,6 +1086,30 @@ impl Default for AgentNodeParams {
             diagnostics_topic: topics::DIAGNOSTICS.into(),
             processing_time_topic: topics::PROCESSING_TIME.into(),
         }
+    }
+}
+
+impl NodeParams for AgentNodeParams {
+    const SETTABLE: &'static [Settable] = &[
+        Settable {
+            name: "intensity_max",
+            description: "full scale of the cloud's intensity: divided by it, clamped to [0, 1]",
+            constraints: "> 0",
+        },
+        Settable {
+            name: "tf_timeout_secs",
+            description: "pose_source tf: how long a step cloud waits for a transform (s)",
+            constraints: ">= 0",
+        },
+        Settable {
+            name: "step_budget_ms",
+            description: "a step longer than this is a WARN on /diagnostics (ms; 0: one period)",
+            constraints: ">= 0",
+        },
+    ];
+
+    fn check(&self, fqn: &str) -> std::result::Result<(), ParamsError> {
+        self.validate(fqn)
     }
 }
 

@@ -185,6 +185,16 @@ impl Diagnostics {
         &self.name
     }
 
+    /// The step-time budget (ms) the status compares with.
+    pub fn budget_ms(&self) -> f64 {
+        self.budget_ms
+    }
+
+    /// Changes the step-time budget (a parameter set at run time).
+    pub fn set_budget_ms(&mut self, budget_ms: f64) {
+        self.budget_ms = budget_ms;
+    }
+
     /// `/diagnostics` messages published so far.
     pub fn published(&self) -> u64 {
         self.published

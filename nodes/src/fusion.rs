@@ -38,6 +38,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -59,6 +60,7 @@ use crate::convert::{markers, observations, predicted_objects};
 use crate::diagnostics::{self, kv, Diagnostics};
 use crate::drops::Drops;
 use crate::node::{check, check_agent, check_transport, drain, Result};
+use crate::parameters::{LiveParams, NodeParams, Settable};
 use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
@@ -188,6 +190,8 @@ pub struct FusionNode<'r> {
     diag: Diagnostics,
     /// Stable object ids.
     tracker: Tracker,
+    /// Parameters set at run time, and the generation applied.
+    live: Option<(Arc<LiveParams<FusionNodeParams>>, u64)>,
 }
 
 impl<'r> FusionNode<'r> {
@@ -269,7 +273,43 @@ impl<'r> FusionNode<'r> {
             watched,
             diag,
             tracker,
+            live: None,
         })
+    }
+
+    /// Follows the parameters in `live` (the parameter services set them): the
+    /// settable ones ([`FusionNodeParams::SETTABLE`]) take effect at the next
+    /// [`FusionNode::spin_once`].
+    pub fn follow(&mut self, live: Arc<LiveParams<FusionNodeParams>>) {
+        self.live = Some((live, 0));
+    }
+
+    /// The parameters in effect (topics resolved).
+    pub fn params(&self) -> &FusionNodeParams {
+        &self.p
+    }
+
+    /// Applies the settable parameters of `live`, if they changed.
+    fn apply_live_params(&mut self) {
+        let Some((live, seen)) = &mut self.live else {
+            return;
+        };
+        let Some(new) = live.changed(seen) else {
+            return;
+        };
+        let p = &mut self.p;
+        p.comm_range_m = new.comm_range_m;
+        p.max_delay_secs = new.max_delay_secs;
+        p.min_score = new.min_score;
+        p.track_gate_m = new.track_gate_m;
+        p.track_max_missed = new.track_max_missed;
+        p.step_budget_ms = new.step_budget_ms;
+        self.diag.set_budget_ms(p.step_budget_ms);
+        self.tracker.set_config(TrackerConfig {
+            gate_m: p.track_gate_m,
+            max_missed: p.track_max_missed,
+            ..*self.tracker.config()
+        });
     }
 
     /// What was dropped, by reason.
@@ -310,6 +350,7 @@ impl<'r> FusionNode<'r> {
     /// Only when a subscription fails for good; bad input is dropped and counted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize> {
         let before = self.stats.steps;
+        self.apply_live_params();
         self.watch.poll(Instant::now());
         if self.diag.due(Instant::now()) {
             self.publish_diagnostics();
@@ -765,6 +806,11 @@ impl<'r> FusionNode<'r> {
             }
         };
         let t2 = Instant::now();
+        let min_score = self.p.min_score;
+        let detections: Vec<Detection> = detections
+            .into_iter()
+            .filter(|d| f64::from(d.score) >= min_score)
+            .collect();
         let period = self.runtime.cfg().head.future_period_secs;
         let ids = self.tracker.step(t, &observations(&detections));
         let objects = predicted_objects(&detections, &ids, t, period);
@@ -844,6 +890,9 @@ pub struct FusionNodeParams {
     /// Steps an object without a detection keeps its id (coasting on its
     /// prediction).
     pub track_max_missed: u32,
+    /// Detections scoring below this are not published (0: every detection the
+    /// model keeps, above its configuration's `post.score_threshold`).
+    pub min_score: f64,
 }
 
 impl Default for FusionNodeParams {
@@ -869,7 +918,47 @@ impl Default for FusionNodeParams {
             processing_time_topic: topics::PROCESSING_TIME.into(),
             track_gate_m: 2.5,
             track_max_missed: 2,
+            min_score: 0.0,
         }
+    }
+}
+
+impl NodeParams for FusionNodeParams {
+    const SETTABLE: &'static [Settable] = &[
+        Settable {
+            name: "comm_range_m",
+            description: "peers farther than this from the ego are dropped (m)",
+            constraints: "> 0",
+        },
+        Settable {
+            name: "max_delay_secs",
+            description: "peer features older than this relative to the ego's are dropped (s)",
+            constraints: ">= 0",
+        },
+        Settable {
+            name: "min_score",
+            description: "detections scoring below this are not published",
+            constraints: "in [0, 1]",
+        },
+        Settable {
+            name: "track_gate_m",
+            description: "a detection this close to an object's prediction keeps its id (m)",
+            constraints: "> 0",
+        },
+        Settable {
+            name: "track_max_missed",
+            description: "steps an undetected object keeps its id",
+            constraints: ">= 0",
+        },
+        Settable {
+            name: "step_budget_ms",
+            description: "a step longer than this is a WARN on /diagnostics (ms)",
+            constraints: "> 0",
+        },
+    ];
+
+    fn check(&self, fqn: &str) -> std::result::Result<(), ParamsError> {
+        self.validate(fqn)
     }
 }
 
@@ -905,6 +994,9 @@ impl FusionNodeParams {
             node,
             || format!("`track_gate_m` must be > 0, got {}", self.track_gate_m),
         )?;
+        check((0.0..=1.0).contains(&self.min_score), node, || {
+            format!("`min_score` must be in [0, 1], got {}", self.min_score)
+        })?;
         check(!self.model_config.is_empty(), node, || {
             "`model_config` must be set".into()
         })?;

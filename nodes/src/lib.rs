@@ -16,6 +16,9 @@
 //!   [`node`] what both share (errors, start-up, shutdown), [`watch`] the log line
 //!   naming an input that stays silent, [`diagnostics`] their `/diagnostics` status
 //!   and `~/debug/processing_time_ms`.
+//! - [`parameters`]: a running node's ROS 2 parameters (all listed, a few settable
+//!   at run time), served over DDS by [`param_services`] (`ros2 param` reaches the
+//!   nodes); [`rosout`]: their log lines on `/rosout`.
 //! - [`map`]: the logic of `map_node`, which serves the vector map from a file (a
 //!   Lanelet2 `.osm` map or a map bag) transient-local.
 //!
@@ -35,5 +38,8 @@ pub mod fusion;
 pub mod map;
 pub mod netns;
 pub mod node;
+pub mod param_services;
+pub mod parameters;
+pub mod rosout;
 pub mod transport;
 pub mod watch;

@@ -11,6 +11,9 @@ use v2xpnp_models::runtime::Runtime;
 use v2xpnp_ros::params::{self, NodeConfig, ParamsError};
 use v2xpnp_vocab::AgentType;
 
+use crate::param_services::ParameterServices;
+use crate::parameters::{LiveParams, NodeParams};
+use crate::rosout::{self, Rosout, RosoutLayer};
 use crate::transport::{self, TransportError, TransportKind, TypedSubscriber};
 
 /// Why a node cannot start or go on.
@@ -90,8 +93,11 @@ pub(crate) fn check_transport(node: &str, t: TransportKind) -> Result<(), Params
 }
 
 /// Sets up `tracing` for a node executable: `RUST_LOG` if set, else `info` (or the
-/// `--log-level` of the command line), with the DDS log noise filtered.
+/// `--log-level` of the command line), with the DDS log noise filtered; the lines
+/// go to stderr and, once [`ros_interfaces`] starts it over DDS, to `/rosout`
+/// ([`crate::rosout`]).
 pub fn init_tracing(cfg: &NodeConfig) {
+    use tracing_subscriber::prelude::*;
     use tracing_subscriber::EnvFilter;
     let level = cfg
         .log_level()
@@ -101,11 +107,81 @@ pub fn init_tracing(cfg: &NodeConfig) {
         EnvFilter::new(format!("{level},{}", transport::dds::QUIET_LOG_DIRECTIVES))
     });
     use std::io::IsTerminal;
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let terminal = tracing_subscriber::fmt::layer()
         .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr)
+        .with_writer(std::io::stderr);
+    let (rosout, queue) = RosoutLayer::new();
+    let installed = tracing_subscriber::registry()
+        .with(filter)
+        .with(terminal)
+        .with(rosout)
         .try_init();
+    if installed.is_ok() {
+        rosout::set_global(queue);
+    }
+}
+
+/// The transport settings of the node `cfg` from the environment, its DDS node
+/// named as the node (`/cav1/agent_node` in the ROS graph, the name its parameter
+/// services live under).
+///
+/// # Errors
+///
+/// As [`transport::TransportOptions::from_env`].
+pub fn transport_options(cfg: &NodeConfig) -> Result<transport::TransportOptions> {
+    let mut options = transport::TransportOptions::from_env(cfg.name())?;
+    options.dds.node_namespace = cfg.namespace().to_owned();
+    Ok(options)
+}
+
+/// What a node process offers ROS 2 tools over DDS besides its topics: the
+/// parameter services ([`crate::param_services`]) and `/rosout`
+/// ([`crate::rosout`]). Dropping it stops both (the last log lines are flushed).
+#[derive(Debug, Default)]
+pub struct RosInterfaces {
+    services: Option<ParameterServices>,
+    rosout: Option<Rosout>,
+}
+
+impl RosInterfaces {
+    /// Whether the parameter services run.
+    pub fn has_parameter_services(&self) -> bool {
+        self.services.is_some()
+    }
+
+    /// Whether `/rosout` is published.
+    pub fn has_rosout(&self) -> bool {
+        self.rosout.is_some()
+    }
+}
+
+/// Starts the [`RosInterfaces`] of the node `live.fqn()` when `transport` is DDS
+/// (nothing otherwise: no ROS 2 tool reaches the other transports). `/rosout`
+/// needs [`init_tracing`] first.
+///
+/// # Errors
+///
+/// When a service, the `/rosout` publisher or their threads cannot be created.
+pub fn ros_interfaces<T: NodeParams>(
+    transport: &dyn transport::Transport,
+    live: &Arc<LiveParams<T>>,
+) -> Result<RosInterfaces> {
+    let Some(dds) = transport.as_dds() else {
+        return Ok(RosInterfaces::default());
+    };
+    let rosout = match rosout::global() {
+        Some(queue) => Some(Rosout::start(
+            queue,
+            transport,
+            &rosout::logger_name(live.fqn()),
+        )?),
+        None => None,
+    };
+    let services = ParameterServices::start(dds, Arc::clone(live))?;
+    Ok(RosInterfaces {
+        services: Some(services),
+        rosout,
+    })
 }
 
 /// libtorch intra-op threads of a node when `V2XPNP_TORCH_THREADS` is unset.

@@ -195,6 +195,7 @@ fn check_fusion(
         device: "cpu".into(),
         track_gate_m: 2.5,
         track_max_missed: 2,
+        min_score: 0.0,
     };
     assert_eq!(params.node, want);
     assert_eq!(

@@ -6,13 +6,17 @@
 //!     -p agent_id:=cav1 -p agent_index:=1
 //! ```
 //!
-//! Parameters: `launch_yaml/README.md`. SIGINT or SIGTERM stops it.
+//! Parameters: `launch_yaml/README.md`. Over DDS it serves the ROS 2 parameter
+//! services (`ros2 param list /cav1/agent_node`; a few are settable at run time) and
+//! publishes its log lines on `/rosout`. SIGINT or SIGTERM stops it.
 
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use v2xpnp_nodes::agent::AgentNodeParams;
 use v2xpnp_nodes::agent::{self, AgentNode};
 use v2xpnp_nodes::node::{self, NodeError};
+use v2xpnp_nodes::parameters::LiveParams;
 use v2xpnp_nodes::{clock, transport};
 use v2xpnp_ros::params::NodeConfig;
 
@@ -20,15 +24,16 @@ fn run() -> Result<(), NodeError> {
     let cfg = NodeConfig::from_env("agent_node", "/")?;
     node::init_tracing(&cfg);
     let params = cfg.typed::<AgentNodeParams>()?;
-    let mut p = params.node;
+    let mut p = params.node.clone();
     p.validate(&cfg.fqn())?;
+    // The parameters as configured (topics unresolved), for the parameter services.
+    let live = Arc::new(LiveParams::new(&cfg, &params)?);
     agent::resolve_topics(&cfg, &mut p)?;
     let stop = node::shutdown_flag()?;
     let runtime = node::load_runtime(&p.model_config, &p.weights, &p.device)?;
-    let t = transport::open(
-        p.transport,
-        &transport::TransportOptions::from_env(cfg.name())?,
-    )?;
+    let t = transport::open(p.transport, &node::transport_options(&cfg)?)?;
+    // Over DDS: ~/list_parameters, ~/set_parameters, ... and /rosout.
+    let _ros = node::ros_interfaces(&*t, &live)?;
     let clock = clock::open(params.use_sim_time, &*t)?;
     let pose = match p.pose_source {
         agent::PoseSource::Odometry => p.odometry_topic.clone(),
@@ -50,6 +55,7 @@ fn run() -> Result<(), NodeError> {
         p.features_topic
     );
     let mut node = AgentNode::new(&cfg.fqn(), p, &runtime, &*t, clock)?;
+    node.follow(live);
     node.run(&stop)?;
     let s = node.stats();
     tracing::info!(

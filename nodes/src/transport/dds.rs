@@ -35,7 +35,8 @@ use std::convert::Infallible;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions};
+use ros2_client::service::{Server, ServiceMapping};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ServiceTypeName};
 use rustdds::bytes::Bytes;
 use rustdds::mio1::{Events, Interest, Poll, Token};
 use rustdds::no_key::{
@@ -47,7 +48,7 @@ use rustdds::{
     RepresentationIdentifier, Timestamp,
 };
 use v2xpnp_msgs::{RosMessage, TypeInfo};
-use v2xpnp_ros::{Durability, History, Qos, Reliability};
+use v2xpnp_ros::{Durability, History, Qos, QosDuration, Reliability};
 
 use super::pacing::Pacer;
 use super::{
@@ -181,6 +182,51 @@ impl DdsTransport {
         &self.config
     }
 
+    /// The DDS participant (discovery: who reads and writes which topic).
+    pub fn participant(&self) -> &DomainParticipant {
+        &self.participant
+    }
+
+    /// A ROS 2 service server of this node on the absolute service name `service`
+    /// (`/cav1/agent_node/get_parameters`) of the type `pkg/srv/srv_type`, requests
+    /// and replies with the QoS `qos` (rclcpp's services default: reliable, keep last
+    /// 10, volatile). The request/reply mapping is rmw_cyclonedds_cpp's
+    /// ([`ServiceMapping::Cyclone`]: the client's 8-byte id and the 8-byte sequence
+    /// number ahead of the request in the sample, echoed ahead of the reply), so
+    /// `ros2 service call` and `ros2 param` over rmw_cyclonedds_cpp reach it.
+    ///
+    /// # Errors
+    ///
+    /// [`TransportError::Backend`] when the topics, reader or writer cannot be made.
+    pub fn server<Req, Resp>(
+        &self,
+        service: &str,
+        pkg: &str,
+        srv_type: &str,
+        qos: &Qos,
+    ) -> Result<Server<Req, Resp>>
+    where
+        Req: ros2_client::Message + Clone + 'static,
+        Resp: ros2_client::Message + 'static,
+    {
+        validate_topic(service)?;
+        let name = Name::parse(service)
+            .map_err(|e| backend(service, "parse the service name", format!("{e:?}")))?;
+        let qos = ros2_client::QosProfile::from(&self.dds_qos(qos));
+        let mut node = self
+            .node
+            .lock()
+            .map_err(|_| backend(service, "lock the node", "poisoned"))?;
+        node.create_server(
+            ServiceMapping::Cyclone,
+            &name,
+            &ServiceTypeName::new(pkg, srv_type),
+            qos.clone(),
+            qos,
+        )
+        .map_err(|e| backend(service, "create a service server", e))
+    }
+
     fn topic(&self, topic: &str, type_info: TypeInfo, qos: &QosPolicies) -> Result<rustdds::Topic> {
         validate_topic(topic)?;
         let name = Name::parse(topic)
@@ -230,11 +276,20 @@ pub fn dds_qos(qos: &Qos, max_blocking_time: Duration) -> QosPolicies {
         Durability::TransientLocal => policy::Durability::TransientLocal,
         _ => policy::Durability::Volatile,
     };
-    QosPolicyBuilder::new()
+    let builder = QosPolicyBuilder::new()
         .history(history)
         .reliability(reliability)
-        .durability(durability)
-        .build()
+        .durability(durability);
+    if qos.lifespan == QosDuration::INFINITE {
+        builder.build()
+    } else {
+        let ns = qos.lifespan.sec.saturating_mul(1_000_000_000) + qos.lifespan.nsec;
+        builder
+            .lifespan(policy::Lifespan {
+                duration: rustdds::Duration::from_nanos(ns.min(i64::MAX as u64) as i64),
+            })
+            .build()
+    }
 }
 
 fn timestamp_ns(t: Timestamp) -> u64 {
@@ -306,6 +361,10 @@ impl<'de> Decode<'de, RawCdr> for RawCdrDecoder {
 impl Transport for DdsTransport {
     fn kind(&self) -> TransportKind {
         TransportKind::Dds
+    }
+
+    fn as_dds(&self) -> Option<&DdsTransport> {
+        Some(self)
     }
 
     fn publisher_raw(
@@ -630,5 +689,15 @@ mod tests {
         let q = dds_qos(&Qos::sensor_data(), Duration::from_millis(100));
         assert!(!q.is_reliable());
         assert_eq!(q.history(), Some(policy::History::KeepLast { depth: 5 }));
+        assert_eq!(q.lifespan(), None);
+        let q = dds_qos(&Qos::rosout(), Duration::from_millis(100));
+        assert_eq!(q.durability(), Some(policy::Durability::TransientLocal));
+        assert_eq!(q.history(), Some(policy::History::KeepLast { depth: 1000 }));
+        assert_eq!(
+            q.lifespan(),
+            Some(policy::Lifespan {
+                duration: rustdds::Duration::from_secs(10)
+            })
+        );
     }
 }

@@ -342,6 +342,11 @@ pub trait Transport: Send + Sync + fmt::Debug {
     fn discover_topics(&self) -> Result<Vec<DiscoveredTopic>> {
         Ok(Vec::new())
     }
+    /// The DDS backend itself, for what only DDS has (ROS 2 services); `None` for
+    /// the others.
+    fn as_dds(&self) -> Option<&dds::DdsTransport> {
+        None
+    }
 }
 
 /// Typed endpoints over any [`Transport`].
