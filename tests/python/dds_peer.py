@@ -2,6 +2,7 @@
 """An independent DDS peer of the nodes: Eclipse Cyclone DDS (PyPI `cyclonedds` 11.0.1).
 
 Usage: dds_peer.py OUT.json [--agent cav1] [--ego cav1] [--clouds 31]
+                   [--params-file nodes.yaml --override NODE:NAME:=VALUE ...]
 
 Run by tests/tests/dds_peer.rs inside the private network namespace of
 `v2xpnp_nodes::netns::isolate` (it refuses to run where /proc/self/net/dev lists any
@@ -29,12 +30,30 @@ representation as ROS 2's rmw_cyclonedds uses). No code of the project is used.
    and both nodes' `~/debug/processing_time_ms` (tier4_debug_msgs/Float64Stamped),
    and at the end waits (at most 10 s) for a status of each node that counts every
    step; checks each status's level, name, hardware id and keys.
+4. With --params-file, before the clouds: calls both nodes' ROS 2 parameter
+   services as `ros2 param` over rmw_cyclonedds_cpp does (topics
+   `rq/<node>/<service>Request` and `rr/<node>/<service>Reply`, types
+   `rcl_interfaces::srv::dds_::<Srv>_Request_`/`_Response_`, each sample starting
+   with the client's 64-bit id and the sequence number, the reply picked by both):
+   list_parameters (all, depth 0), get_parameters of every listed name (each value
+   and its type checked against the params file's `/**` and `/**/<node>` entries
+   with the --override rules on top, read with ruamel.yaml), get_parameter_types,
+   describe_parameters, then set_parameters and set_parameters_atomically of
+   settable, read-only and wrongly typed parameters, each read back.
+5. Receives `/rosout` (rcl_interfaces/msg/Log; reliable, transient local, keep last
+   1000, as rcl's subscribers).
 
 Writes OUT.json: {"cloud_stamps_ns": [...], "states": [{"stamp_ns", "agent_id",
 "frame_id"}], "objects": [{"stamp_ns", "frame_id", "count", "labels", "path_lengths",
 "problems"}], "diagnostics": [{"stamp_ns", "level", "name", "message",
 "hardware_id", "values": {key: value}}], "processing_time": {"agent_node": [[stamp_ns,
-ms]], "fusion_node": [...]}, "problems": [...]}. Exit 0 when it ran (the test judges the content),
+ms]], "fusion_node": [...]}, "parameters": {"/<agent>/agent_node": {"names",
+"prefixes", "values": {name: [type, value]}, "expected", "probe", "probe_types",
+"descriptors": {name: {"type", "read_only", "description",
+"additional_constraints"}}, "sets": [{"name", "value", "atomically_with", "results":
+[{"successful", "reason"}], "before", "after"}]}, ...}, "rosout": [{"stamp_ns",
+"level", "name", "msg", "file", "function", "line"}], "wall_ns", "problems":
+[...]}. Exit 0 when it ran (the test judges the content),
 2 on bad usage or outside a private namespace, 3 when the peers never matched.
 """
 
@@ -64,9 +83,11 @@ from cyclonedds.idl.types import (  # noqa: E402
     float32,
     float64,
     int32,
+    int64,
     sequence,
     uint8,
     uint32,
+    uint64,
 )
 from cyclonedds.pub import DataWriter  # noqa: E402
 from cyclonedds.sub import DataReader  # noqa: E402
@@ -305,6 +326,355 @@ class Float64Stamped(IdlStruct, typename=dds("tier4_debug_msgs", "Float64Stamped
     data: float64
 
 
+# --- rcl_interfaces (ROS 2 Humble/Jazzy): /rosout and the parameter services -------
+@dataclass
+class Log(IdlStruct, typename=dds("rcl_interfaces", "Log")):
+    stamp: Time
+    level: uint8
+    name: str
+    msg: str
+    file: str
+    function: str
+    line: uint32
+
+
+@dataclass
+class ParameterValue(IdlStruct, typename=dds("rcl_interfaces", "ParameterValue")):
+    type: uint8
+    bool_value: bool
+    integer_value: int64
+    double_value: float64
+    string_value: str
+    byte_array_value: sequence[uint8]
+    bool_array_value: sequence[bool]
+    integer_array_value: sequence[int64]
+    double_array_value: sequence[float64]
+    string_array_value: sequence[str]
+
+
+@dataclass
+class Parameter(IdlStruct, typename=dds("rcl_interfaces", "Parameter")):
+    name: str
+    value: ParameterValue
+
+
+@dataclass
+class SetParametersResult(IdlStruct, typename=dds("rcl_interfaces", "SetParametersResult")):
+    successful: bool
+    reason: str
+
+
+@dataclass
+class ListParametersResult(IdlStruct, typename=dds("rcl_interfaces", "ListParametersResult")):
+    names: sequence[str]
+    prefixes: sequence[str]
+
+
+@dataclass
+class FloatingPointRange(IdlStruct, typename=dds("rcl_interfaces", "FloatingPointRange")):
+    from_value: float64
+    to_value: float64
+    step: float64
+
+
+@dataclass
+class IntegerRange(IdlStruct, typename=dds("rcl_interfaces", "IntegerRange")):
+    from_value: int64
+    to_value: int64
+    step: int64
+
+
+@dataclass
+class ParameterDescriptor(IdlStruct, typename=dds("rcl_interfaces", "ParameterDescriptor")):
+    name: str
+    type: uint8
+    description: str
+    additional_constraints: str
+    read_only: bool
+    dynamic_typing: bool
+    floating_point_range: sequence[FloatingPointRange, 1]
+    integer_range: sequence[IntegerRange, 1]
+
+
+def srv(name: str, part: str) -> str:
+    return f"rcl_interfaces::srv::dds_::{name}_{part}_"
+
+
+# rmw_cyclonedds_cpp's request/reply mapping: the sample starts with the client's
+# 64-bit id and the request's sequence number (its cdds_request_header_t), echoed
+# in the reply; then the request or response fields.
+@dataclass
+class ListParametersRequest(IdlStruct, typename=srv("ListParameters", "Request")):
+    client_guid: uint64
+    sequence_number: int64
+    prefixes: sequence[str]
+    depth: uint64
+
+
+@dataclass
+class ListParametersReply(IdlStruct, typename=srv("ListParameters", "Response")):
+    client_guid: uint64
+    sequence_number: int64
+    result: ListParametersResult
+
+
+@dataclass
+class GetParametersRequest(IdlStruct, typename=srv("GetParameters", "Request")):
+    client_guid: uint64
+    sequence_number: int64
+    names: sequence[str]
+
+
+@dataclass
+class GetParametersReply(IdlStruct, typename=srv("GetParameters", "Response")):
+    client_guid: uint64
+    sequence_number: int64
+    values: sequence[ParameterValue]
+
+
+@dataclass
+class GetParameterTypesRequest(IdlStruct, typename=srv("GetParameterTypes", "Request")):
+    client_guid: uint64
+    sequence_number: int64
+    names: sequence[str]
+
+
+@dataclass
+class GetParameterTypesReply(IdlStruct, typename=srv("GetParameterTypes", "Response")):
+    client_guid: uint64
+    sequence_number: int64
+    types: sequence[uint8]
+
+
+@dataclass
+class DescribeParametersRequest(IdlStruct, typename=srv("DescribeParameters", "Request")):
+    client_guid: uint64
+    sequence_number: int64
+    names: sequence[str]
+
+
+@dataclass
+class DescribeParametersReply(IdlStruct, typename=srv("DescribeParameters", "Response")):
+    client_guid: uint64
+    sequence_number: int64
+    descriptors: sequence[ParameterDescriptor]
+
+
+@dataclass
+class SetParametersRequest(IdlStruct, typename=srv("SetParameters", "Request")):
+    client_guid: uint64
+    sequence_number: int64
+    parameters: sequence[Parameter]
+
+
+@dataclass
+class SetParametersReply(IdlStruct, typename=srv("SetParameters", "Response")):
+    client_guid: uint64
+    sequence_number: int64
+    results: sequence[SetParametersResult]
+
+
+@dataclass
+class SetParametersAtomicallyRequest(
+    IdlStruct, typename=srv("SetParametersAtomically", "Request")
+):
+    client_guid: uint64
+    sequence_number: int64
+    parameters: sequence[Parameter]
+
+
+@dataclass
+class SetParametersAtomicallyReply(
+    IdlStruct, typename=srv("SetParametersAtomically", "Response")
+):
+    client_guid: uint64
+    sequence_number: int64
+    result: SetParametersResult
+
+
+SERVICES = {
+    "list_parameters": (ListParametersRequest, ListParametersReply),
+    "get_parameters": (GetParametersRequest, GetParametersReply),
+    "get_parameter_types": (GetParameterTypesRequest, GetParameterTypesReply),
+    "describe_parameters": (DescribeParametersRequest, DescribeParametersReply),
+    "set_parameters": (SetParametersRequest, SetParametersReply),
+    "set_parameters_atomically": (SetParametersAtomicallyRequest, SetParametersAtomicallyReply),
+}
+
+# rcl_interfaces/msg/ParameterType
+NOT_SET, BOOL, INTEGER, DOUBLE, STRING = 0, 1, 2, 3, 4
+
+
+def parameter_value(v) -> ParameterValue:
+    """A Python scalar as a ParameterValue (bool before int: bool is an int)."""
+    fields = dict(type=NOT_SET, bool_value=False, integer_value=0, double_value=0.0,
+                  string_value="", byte_array_value=[], bool_array_value=[],
+                  integer_array_value=[], double_array_value=[], string_array_value=[])
+    if isinstance(v, bool):
+        fields.update(type=BOOL, bool_value=v)
+    elif isinstance(v, int):
+        fields.update(type=INTEGER, integer_value=v)
+    elif isinstance(v, float):
+        fields.update(type=DOUBLE, double_value=v)
+    elif isinstance(v, str):
+        fields.update(type=STRING, string_value=v)
+    elif v is not None:
+        raise TypeError(f"no parameter value for {v!r}")
+    return ParameterValue(**fields)
+
+
+def python_value(v: ParameterValue):
+    """[type, value] of a ParameterValue (arrays as lists)."""
+    return [int(v.type), {
+        NOT_SET: None,
+        BOOL: v.bool_value,
+        INTEGER: v.integer_value,
+        DOUBLE: v.double_value,
+        STRING: v.string_value,
+        5: list(v.byte_array_value),
+        6: list(v.bool_array_value),
+        7: list(v.integer_array_value),
+        8: list(v.double_array_value),
+        9: list(v.string_array_value),
+    }.get(int(v.type))]
+
+
+class ServiceClient:
+    """A client of one ROS 2 service as rmw_cyclonedds_cpp makes it: a writer on
+    `rq/<node>/<service>Request` and a reader on `rr/<node>/<service>Reply`, reliable keep last 10
+    volatile, each request carrying this client's id and a new sequence number, the
+    reply picked by both."""
+
+    def __init__(self, dp: DomainParticipant, node: str, service: str, client_id: int):
+        request, reply = SERVICES[service]
+        self.what = f"{node}/{service}"
+        self.request_type, self.reply_type = request, reply
+        self.writer = DataWriter(dp, Topic(dp, f"rq{node}/{service}Request", request),
+                                 qos=qos_reliable(10))
+        self.reader = DataReader(dp, Topic(dp, f"rr{node}/{service}Reply", reply),
+                                 qos=qos_reliable(10))
+        self.client_id = client_id
+        self.sequence = 0
+
+    def matched(self) -> bool:
+        return (len(self.writer.get_matched_subscriptions()) >= 1
+                and len(self.reader.get_matched_publications()) >= 1)
+
+    def call(self, timeout_s: float = 20.0, **fields):
+        self.sequence += 1
+        self.writer.write(self.request_type(client_guid=self.client_id,
+                                            sequence_number=self.sequence, **fields))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for r in self.reader.take(N=10):
+                if (isinstance(r, self.reply_type) and r.client_guid == self.client_id
+                        and r.sequence_number == self.sequence):
+                    return r
+            time.sleep(0.01)
+        raise TimeoutError(f"{self.what}: no reply to request {self.sequence}")
+
+
+def expected_parameters(params_file: str, node: str, overrides: dict) -> dict:
+    """What `--params-file params_file` and the `-p` overrides set for the node
+    `node` (`/**` then `/**/<name>`; the files of this project use only those)."""
+    from ruamel.yaml import YAML
+
+    with open(params_file, encoding="utf-8") as f:
+        doc = YAML(typ="safe").load(f)
+    name = node.rsplit("/", 1)[1]
+    want = {}
+    for key in ("/**", f"/**/{name}"):
+        want.update((doc.get(key) or {}).get("ros__parameters", {}))
+    want.update(overrides)
+    return want
+
+
+def same_value(got: list, want) -> bool:
+    t, v = got
+    if isinstance(want, bool):
+        return t == BOOL and v == want
+    if isinstance(want, int):
+        return t == INTEGER and v == want
+    if isinstance(want, float):
+        return t == DOUBLE and v == want
+    return t == STRING and v == want
+
+
+def check_parameters(dp: DomainParticipant, nodes: list[str], params_file: str,
+                     overrides: dict, deadline: float) -> tuple[dict, list[str]]:
+    """Lists, gets, describes and sets the parameters of each node through its
+    services; returns what it saw and the problems."""
+    problems: list[str] = []
+    seen: dict = {}
+    clients = {
+        (node, service): ServiceClient(dp, node, service, 0x1D5_0000_0000 + 16 * i + j)
+        for i, node in enumerate(nodes) for j, service in enumerate(SERVICES)
+    }
+    for (node, service), c in clients.items():
+        if not wait_matched(f"{node}/{service}", lambda c=c: int(c.matched()), 1, deadline):
+            problems.append(f"{node}/{service}: the service never matched")
+            return seen, problems
+    for node in nodes:
+        call = lambda service, **f: clients[(node, service)].call(**f)  # noqa: E731
+        name = node.rsplit("/", 1)[1]
+        listed = call("list_parameters", prefixes=[], depth=0).result
+        names = list(listed.names)
+        got = call("get_parameters", names=names).values
+        values = {n: python_value(v) for n, v in zip(names, got)}
+        if len(got) != len(names):
+            problems.append(f"{node}: {len(got)} values for {len(names)} names")
+        want = expected_parameters(params_file, node, overrides.get(name, {}))
+        mismatched = {k: [v, values.get(k)] for k, v in want.items()
+                      if k not in values or not same_value(values[k], v)}
+        if mismatched:
+            problems.append(f"{node}: values differ from the params file and -p: "
+                            f"{mismatched}")
+        probe = names[:3] + ["no_such_parameter"]
+        types = list(call("get_parameter_types", names=probe).types)
+        described = {d.name: {"type": int(d.type), "read_only": bool(d.read_only),
+                              "description": d.description,
+                              "additional_constraints": d.additional_constraints}
+                     for d in call("describe_parameters", names=names).descriptors}
+        seen[node] = {
+            "names": names,
+            "prefixes": list(listed.prefixes),
+            "values": values,
+            "expected": {k: v for k, v in want.items()},
+            "probe": probe,
+            "probe_types": types,
+            "descriptors": described,
+            "sets": [],
+        }
+
+    def set_one(node: str, param: str, value, atomically_with=None) -> None:
+        before = python_value(clients[(node, "get_parameters")].call(names=[param]).values[0])
+        params = [Parameter(name=param, value=parameter_value(value))]
+        if atomically_with is not None:
+            params += [Parameter(name=n, value=parameter_value(v))
+                       for n, v in atomically_with.items()]
+            r = clients[(node, "set_parameters_atomically")].call(parameters=params).result
+            results = [r]
+        else:
+            results = list(clients[(node, "set_parameters")].call(parameters=params).results)
+        after = python_value(clients[(node, "get_parameters")].call(names=[param]).values[0])
+        seen[node]["sets"].append({
+            "name": param, "value": value, "atomically_with": atomically_with,
+            "results": [{"successful": bool(r.successful), "reason": r.reason}
+                        for r in results],
+            "before": before, "after": after,
+        })
+
+    agent, fusion = nodes
+    set_one(agent, "step_budget_ms", 750.0)           # settable: /diagnostics shows it
+    set_one(agent, "step_hz", 4.0)                    # read-only
+    set_one(agent, "intensity_max", "bright")         # settable, wrong type
+    set_one(fusion, "comm_range_m", 42.5)             # settable
+    set_one(fusion, "collaboration_mode", "v2v")      # read-only
+    set_one(fusion, "max_delay_secs", 0.7, atomically_with={"agent_id": "cav9"})  # refused
+    set_one(fusion, "step_budget_ms", 600.0, atomically_with={"track_gate_m": 3.0})
+    return seen, problems
+
+
 # Every node status carries these keys (the fusion node's also the peers').
 STATUS_KEYS = ("steps", "step_time_last_ms", "step_time_mean_ms", "step_time_max_ms",
                "step_time_budget_ms", "inputs_silent", "drops_total")
@@ -471,6 +841,9 @@ def main() -> int:
     ap.add_argument("--agent", default="cav1")
     ap.add_argument("--ego", default="cav1")
     ap.add_argument("--clouds", type=int, default=31)
+    ap.add_argument("--params-file", help="the nodes' --params-file")
+    ap.add_argument("--override", action="append", default=[],
+                    help="NODE:NAME:=VALUE, a -p rule a node was started with")
     args = ap.parse_args()
     if not only_loopback():
         print("dds_peer: refusing to open a DDS participant: this network namespace has "
@@ -500,6 +873,11 @@ def main() -> int:
             qos=qos_reliable(100))
         for node in ("agent_node", "fusion_node")
     }
+    # rcl's /rosout QoS: reliable, transient local, keep last 1000.
+    rosout_reader = DataReader(
+        dp, Topic(dp, "rt/rosout", Log),
+        qos=Qos(Policy.Reliability.Reliable(max_blocking_time=1_000_000_000),
+                Policy.Durability.TransientLocal, Policy.History.KeepLast(1000), XCDR1))
 
     tf_writer.write(
         TFMessage(
@@ -529,14 +907,33 @@ def main() -> int:
         if not wait_matched(what, count, 1, deadline):
             return 3
     print("dds_peer: every endpoint matched", file=sys.stderr)
+    # The parameter services of both nodes (before the clouds, so that the values
+    # set here are in effect for every step).
+    overrides: dict = {}
+    for o in args.override:
+        node, rule = o.split(":", 1)
+        name, text = rule.split(":=", 1)
+        from ruamel.yaml import YAML
+        value = YAML(typ="safe").load(text) if text else ""
+        overrides.setdefault(node, {})[name] = value
+    parameters, parameter_problems = ({}, [])
+    if args.params_file:
+        parameters, parameter_problems = check_parameters(
+            dp, [f"/{agent}/agent_node", f"/{ego}/fusion_node"], args.params_file, overrides,
+            deadline)
+        if parameter_problems and not parameters:
+            print(f"dds_peer: {parameter_problems}", file=sys.stderr)
+            return 3
+    print("dds_peer: parameters listed, read and set", file=sys.stderr)
     # The nodes discover each other about when they discover us: give them a moment,
     # and the agent its /tf_static sample.
     time.sleep(1.5)
 
     states: list[dict] = []
     objects: list[dict] = []
-    problems: list[str] = []
+    problems: list[str] = list(parameter_problems)
     diagnostics: list[dict] = []
+    rosout: list[dict] = []
     processing_time: dict[str, list] = {node: [] for node in time_readers}
 
     def take_all() -> None:
@@ -578,6 +975,11 @@ def main() -> int:
             for t in reader.take(N=100):
                 if isinstance(t, Float64Stamped):
                     processing_time[node].append([ns_of(t.stamp), float(t.data)])
+        for line in rosout_reader.take(N=100):
+            if isinstance(line, Log):
+                rosout.append({"stamp_ns": ns_of(line.stamp), "level": int(line.level),
+                               "name": line.name, "msg": line.msg, "file": line.file,
+                               "function": line.function, "line": int(line.line)})
 
     stamps = []
     start = time.monotonic()
@@ -633,11 +1035,14 @@ def main() -> int:
             "objects": objects,
             "diagnostics": diagnostics,
             "processing_time": processing_time,
+            "parameters": parameters,
+            "rosout": rosout,
+            "wall_ns": time.time_ns(),
             "problems": problems,
         }, f, indent=1)
     print(f"dds_peer: published {len(stamps)} clouds; received {len(states)} states, "
           f"{len(objects)} PredictedObjects ({sum(o['count'] for o in objects)} objects), "
-          f"{len(diagnostics)} node statuses",
+          f"{len(diagnostics)} node statuses, {len(rosout)} /rosout lines",
           file=sys.stderr)
     return 0
 

@@ -20,6 +20,19 @@
 //!   hardware id `cav1`, counting every step, with the step times, silent inputs,
 //!   drops and (fusion) peers; one processing time per step, stamped with it.
 //!
+//! - Python -> both nodes' ROS 2 parameter services, before the clouds, as
+//!   `ros2 param` over rmw_cyclonedds_cpp calls them (its request/reply mapping, its
+//!   own IDL types): every parameter listed with the value and type the params file
+//!   and the `-p` rules give (Python reads the file with ruamel.yaml; here every
+//!   value is also checked against the node's own merged configuration), types and
+//!   descriptors (settable ones writable, the rest read-only); settable parameters
+//!   set and read back (`step_budget_ms` of both, then seen in their
+//!   `/diagnostics`), read-only and wrongly typed ones refused with the reason and
+//!   unchanged, `set_parameters_atomically` all or nothing.
+//! - both nodes -> Python: `/rosout` (rcl_interfaces/msg/Log): lines of
+//!   `cav1.agent_node` and `cav1.fusion_node`, among them each accepted and refused
+//!   set, with rcl's levels, wall-clock stamps, file and line.
+//!
 //! No timed assertion: the Python peer waits for the agent's state after each step
 //! cloud (flow control), and every wait has a generous deadline that fails the test
 //! only when nothing arrives.
@@ -36,8 +49,12 @@ use v2xpnp_tests::{bin, repo};
 
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
+use v2xpnp_nodes::agent::AgentNodeParams;
+use v2xpnp_nodes::fusion::FusionNodeParams;
+use v2xpnp_nodes::parameters::{LiveParams, NodeParams};
 use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
 use v2xpnp_nodes::transport::TransportExt;
+use v2xpnp_ros::params::{NodeConfig, ParamValue};
 use v2xpnp_ros::Qos;
 use v2xpnp_tests::python;
 
@@ -47,39 +64,57 @@ const DOMAIN: &str = "42";
 const T0_NS: i64 = 1_700_000_000_000_000_000;
 const CLOUDS: i64 = 31;
 
-fn node(exe: &str, log: &Path, extra: &[&str]) -> Child {
-    let mut cmd = Command::new(bin(exe));
-    cmd.args([
-        "--ros-args",
-        "-r",
-        &format!("__node:={exe}"),
-        "-r",
-        "__ns:=/cav1",
-        "--params-file",
-    ])
-    .arg(repo().join("launch_yaml/params/nodes.yaml"))
-    .args([
-        "-p",
+fn params_file() -> std::path::PathBuf {
+    repo().join("launch_yaml/params/nodes.yaml")
+}
+
+/// The `-p` rules of a node (after the params file).
+fn rules(extra: &[&str]) -> Vec<String> {
+    let mut rules: Vec<String> = [
         "agent_id:=cav1",
-        "-p",
         "agent_index:=1",
-        "-p",
         "transport:=dds",
-        "-p",
         "use_sim_time:=false",
-        "-p",
-    ])
-    .arg(format!(
+    ]
+    .iter()
+    .map(|r| r.to_string())
+    .collect();
+    rules.push(format!(
         "model_config:={}",
         repo().join("models/configs/lite.yaml").display()
     ));
     let weights = repo().join("models/weights/lite.safetensors");
     if weights.exists() {
-        cmd.arg("-p").arg(format!("weights:={}", weights.display()));
+        rules.push(format!("weights:={}", weights.display()));
     }
-    for e in extra {
-        cmd.args(["-p", e]);
+    rules.extend(extra.iter().map(|e| e.to_string()));
+    rules
+}
+
+/// The `--ros-args` of a node.
+fn ros_args(exe: &str, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "--ros-args".into(),
+        "-r".into(),
+        format!("__node:={exe}"),
+        "-r".into(),
+        "__ns:=/cav1".into(),
+        "--params-file".into(),
+        params_file().display().to_string(),
+    ]
+    .into();
+    for r in rules(extra) {
+        args.push("-p".into());
+        args.push(r);
     }
+    args
+}
+
+const FUSION_EXTRA: &[&str] = &["collaboration_mode:=vc"];
+
+fn node(exe: &str, log: &Path, extra: &[&str]) -> Child {
+    let mut cmd = Command::new(bin(exe));
+    cmd.args(ros_args(exe, extra));
     let log = std::fs::File::create(log).unwrap();
     cmd.env("ROS_DOMAIN_ID", DOMAIN)
         .env("V2XPNP_TORCH_THREADS", "1")
@@ -147,7 +182,7 @@ fn cyclonedds_peer_and_nodes() {
     let agent_log = dir.path().join("agent.log");
     let fusion_log = dir.path().join("fusion.log");
     let agent = node("agent_node", &agent_log, &[]);
-    let fusion = node("fusion_node", &fusion_log, &["collaboration_mode:=vc"]);
+    let fusion = node("fusion_node", &fusion_log, FUSION_EXTRA);
 
     let done = Arc::new(AtomicBool::new(false));
     let collector = {
@@ -183,11 +218,25 @@ fn cyclonedds_peer_and_nodes() {
     };
 
     let out = dir.path().join("peer.json");
+    let mut overrides = Vec::new();
+    for (exe, extra) in [("agent_node", &[][..]), ("fusion_node", FUSION_EXTRA)] {
+        for r in rules(extra) {
+            overrides.push("--override".to_string());
+            overrides.push(format!("{exe}:{r}"));
+        }
+    }
+    let started_wall_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
     let mut peer = Command::new(&python)
         .arg(python::script("dds_peer.py"))
         .arg(&out)
         .args(["--agent", "cav1", "--ego", "cav1", "--clouds"])
         .arg(CLOUDS.to_string())
+        .arg("--params-file")
+        .arg(params_file())
+        .args(&overrides)
         .env("ROS_DOMAIN_ID", DOMAIN)
         .stdin(Stdio::null())
         .spawn()
@@ -309,10 +358,12 @@ fn cyclonedds_peer_and_nodes() {
         );
         let ms = |k: &str| -> f64 { v[k].as_str().unwrap().parse().unwrap() };
         assert!(ms("step_time_last_ms") > 0.0 && ms("step_time_max_ms") >= ms("step_time_mean_ms"));
+        // Set through the parameter services before the first cloud.
+        let budget = if node == "agent_node" { 750.0 } else { 600.0 };
         assert_eq!(
             ms("step_time_budget_ms"),
-            500.0,
-            "{name}: the default budget"
+            budget,
+            "{name}: the budget set at run time"
         );
         assert_eq!(v["drops_total"], "0", "{name}: {last}");
         let level = last["level"].as_u64().unwrap();
@@ -354,11 +405,211 @@ fn cyclonedds_peer_and_nodes() {
     assert_eq!(fusion_status["values"]["peers_known"], "0");
     assert_eq!(fusion_status["values"]["peers_fused_last_step"], "0");
 
+    check_parameters(&report["parameters"], &logs);
+    check_rosout(&report, started_wall_ns, &logs);
+
     let total: usize = peer_objects.values().map(|v| v.1).sum();
     println!(
         "dds_peer: {} steps; {total} objects over {} PredictedObjects; BevFeature CDR {} B",
         steps.len(),
         peer_objects.len(),
         seen.features.first().map_or(0, |f| f.2)
+    );
+}
+
+/// The value `live` holds for `name`, as the Python report writes it: `[type, value]`.
+fn wire_value(v: &ParamValue) -> serde_json::Value {
+    let t = v2xpnp_nodes::parameters::parameter_type::of(v);
+    let value = match v {
+        ParamValue::Bool(b) => serde_json::json!(b),
+        ParamValue::Integer(i) => serde_json::json!(i),
+        ParamValue::Double(d) => serde_json::json!(d),
+        ParamValue::String(s) => serde_json::json!(s),
+        ParamValue::BoolArray(a) => serde_json::json!(a),
+        ParamValue::IntegerArray(a) => serde_json::json!(a),
+        ParamValue::DoubleArray(a) => serde_json::json!(a),
+        ParamValue::StringArray(a) => serde_json::json!(a),
+    };
+    serde_json::json!([t, value])
+}
+
+/// The parameters the node `exe` starts with, by its own merged configuration.
+fn configured<T: NodeParams>(exe: &str, extra: &[&str]) -> LiveParams<T> {
+    let cfg = NodeConfig::from_args(exe, "/", ros_args(exe, extra)).unwrap();
+    LiveParams::new(&cfg, &cfg.typed::<T>().unwrap()).unwrap()
+}
+
+fn check_node_parameters<T: NodeParams>(
+    report: &serde_json::Value,
+    exe: &str,
+    extra: &[&str],
+    prefixes: &[&str],
+    logs: &str,
+) {
+    let fqn = format!("/cav1/{exe}");
+    let r = &report[fqn.as_str()];
+    assert!(
+        r.is_object(),
+        "no parameters of {fqn} in the report\n{logs}"
+    );
+    let live = configured::<T>(exe, extra);
+    // Every parameter the node declares, each with its configured value and type.
+    let names: Vec<String> = serde_json::from_value(r["names"].clone()).unwrap();
+    assert_eq!(names, live.names(), "{fqn}: list_parameters");
+    assert!(names.iter().any(|n| n == "use_sim_time"));
+    assert_eq!(
+        r["prefixes"],
+        serde_json::json!(prefixes),
+        "{fqn}: prefixes"
+    );
+    for n in &names {
+        assert_eq!(
+            r["values"][n.as_str()],
+            wire_value(&live.get(n).unwrap()),
+            "{fqn}: get_parameters {n}"
+        );
+    }
+    // Every entry of the params file for this node, and the -p rules, were checked
+    // by Python (no problem reported); there are such entries.
+    let expected = r["expected"].as_object().unwrap();
+    assert!(expected.len() >= 10, "{fqn}: {expected:?}");
+    assert_eq!(r["values"]["transport"], serde_json::json!([4, "dds"]));
+    // Types: the listed ones' and NOT_SET for an unknown name.
+    let probe: Vec<String> = serde_json::from_value(r["probe"].clone()).unwrap();
+    let types: Vec<u64> = serde_json::from_value(r["probe_types"].clone()).unwrap();
+    let want: Vec<u64> = probe
+        .iter()
+        .map(|n| {
+            live.get(n).map_or(0, |v| {
+                u64::from(v2xpnp_nodes::parameters::parameter_type::of(&v))
+            })
+        })
+        .collect();
+    assert_eq!(types, want, "{fqn}: get_parameter_types {probe:?}");
+    assert_eq!(types.last(), Some(&0));
+    // Descriptors: settable ones writable with a description, the rest read-only.
+    for n in &names {
+        let d = &r["descriptors"][n.as_str()];
+        let settable = T::SETTABLE.iter().any(|s| s.name == n);
+        assert_eq!(d["read_only"], !settable, "{fqn}: {n}: {d}");
+        assert_eq!(d["type"], r["values"][n.as_str()][0], "{fqn}: {n}: {d}");
+        if settable {
+            assert!(!d["description"].as_str().unwrap().is_empty(), "{fqn}: {n}");
+        } else {
+            assert!(d["additional_constraints"]
+                .as_str()
+                .unwrap()
+                .contains("read-only"));
+        }
+    }
+}
+
+fn check_parameters(report: &serde_json::Value, logs: &str) {
+    check_node_parameters::<AgentNodeParams>(report, "agent_node", &[], &["static_pose"], logs);
+    check_node_parameters::<FusionNodeParams>(report, "fusion_node", FUSION_EXTRA, &[], logs);
+    let sets = |fqn: &str| report[fqn]["sets"].as_array().unwrap().clone();
+    let outcome = |s: &serde_json::Value| {
+        (
+            s["results"].as_array().unwrap().len(),
+            s["results"][0]["successful"].as_bool().unwrap(),
+            s["results"][0]["reason"].as_str().unwrap().to_string(),
+        )
+    };
+    let agent = sets("/cav1/agent_node");
+    let fusion = sets("/cav1/fusion_node");
+    assert_eq!((agent.len(), fusion.len()), (3, 4));
+    // Settable: accepted and read back.
+    for (s, after) in [
+        (&agent[0], serde_json::json!([3, 750.0])),
+        (&fusion[0], serde_json::json!([3, 42.5])),
+    ] {
+        assert_eq!(outcome(s), (1, true, String::new()), "{s}");
+        assert_eq!(s["after"], after, "{s}");
+    }
+    // Read-only or the wrong type: refused with the reason, unchanged.
+    for (s, why) in [
+        (&agent[1], "'step_hz' is read-only"),
+        (&agent[2], "has type double, not string"),
+        (&fusion[1], "'collaboration_mode' is read-only"),
+    ] {
+        let (n, ok, reason) = outcome(s);
+        assert!(n == 1 && !ok && reason.contains(why), "{s}");
+        assert_eq!(s["after"], s["before"], "{s}");
+    }
+    // Atomically: one read-only parameter refuses the whole set; two settable ones
+    // are both applied.
+    let (n, ok, reason) = outcome(&fusion[2]);
+    assert!(
+        n == 1 && !ok && reason.contains("'agent_id' is read-only"),
+        "{}",
+        fusion[2]
+    );
+    assert_eq!(fusion[2]["after"], serde_json::json!([3, 0.5]));
+    assert_eq!(outcome(&fusion[3]), (1, true, String::new()));
+    assert_eq!(fusion[3]["after"], serde_json::json!([3, 600.0]));
+}
+
+fn check_rosout(report: &serde_json::Value, started_wall_ns: u64, logs: &str) {
+    let lines = report["rosout"].as_array().unwrap();
+    let end_ns = report["wall_ns"].as_u64().unwrap();
+    let of = |name: &str| -> Vec<&serde_json::Value> {
+        lines.iter().filter(|l| l["name"] == name).collect()
+    };
+    let (agent, fusion) = (of("cav1.agent_node"), of("cav1.fusion_node"));
+    assert_eq!(
+        agent.len() + fusion.len(),
+        lines.len(),
+        "every /rosout line is one of the two nodes' (rcl's logger names)\n{lines:?}"
+    );
+    for l in lines {
+        assert!(
+            [10, 20, 30, 40, 50].contains(&l["level"].as_u64().unwrap()),
+            "{l}"
+        );
+        // Stamped with the wall clock (no sim time here), while the test ran: the
+        // nodes started before the peer, so from a minute before it.
+        let stamp = l["stamp_ns"].as_u64().unwrap();
+        assert!(
+            stamp + 60_000_000_000 >= started_wall_ns && stamp <= end_ns,
+            "{l}"
+        );
+    }
+    let has = |lines: &[&serde_json::Value], level: u64, text: &str| {
+        lines.iter().any(|l| {
+            l["level"] == level
+                && l["msg"].as_str().unwrap().contains(text)
+                && !l["file"].as_str().unwrap().is_empty()
+                && l["line"].as_u64().unwrap() > 0
+        })
+    };
+    for (lines, level, text) in [
+        (
+            &agent,
+            20,
+            "/cav1/agent_node: parameter step_budget_ms set to 750",
+        ),
+        (&agent, 20, "/cav1/agent_node: refused to set step_hz"),
+        (&agent, 20, "/cav1/agent_node: cav1 (cav) on dds"),
+        (
+            &fusion,
+            20,
+            "/cav1/fusion_node: parameter comm_range_m set to 42.5 (was 50.0)",
+        ),
+        (
+            &fusion,
+            20,
+            "/cav1/fusion_node: refused to set collaboration_mode",
+        ),
+        (&fusion, 20, "/cav1/fusion_node: ego cav1"),
+    ] {
+        assert!(
+            has(lines, level, text),
+            "no /rosout line {text:?} at {level}: {lines:?}\n{logs}"
+        );
+    }
+    println!(
+        "dds_peer: /rosout: {} lines of cav1.agent_node, {} of cav1.fusion_node",
+        agent.len(),
+        fusion.len()
     );
 }
