@@ -2,7 +2,7 @@
 # Builds a release: the binaries (v2xpnp, agent_node, fusion_node, map_node) stripped,
 # with the rpath $ORIGIN/../lib, and the files they ship with, in an install prefix
 #
-#   v2xpnp-<version>-linux-x86_64[-cuda]/bin/      the binaries, v2xpnp-link-libtorch
+#   v2xpnp-<version>-linux-x86_64[-cuda]/bin/      the binaries, v2xpnp-link-libtorch, gpu_check.sh
 #   v2xpnp-<version>-linux-x86_64[-cuda]/lib/      empty: v2xpnp-link-libtorch links libtorch here
 #   v2xpnp-<version>-linux-x86_64[-cuda]/share/v2xpnp/{launch_yaml,models/configs,models/weights,bags}
 #
@@ -95,6 +95,7 @@ for b in "${BINARIES[@]}"; do
   if readelf -d "$stage/bin/$b" | grep -q RUNPATH; then die "$b has a RUNPATH"; fi
 done
 install -m 755 scripts/release/v2xpnp-link-libtorch "$stage/bin/v2xpnp-link-libtorch"
+install -m 755 scripts/release/gpu_check.sh "$stage/bin/gpu_check.sh" # issue 15 item 3: BENCHMARKS.md
 
 # --- share/v2xpnp -----------------------------------------------------------------
 # The layout of the source tree, so $(find-pkg-share v2xpnp)/models/... in the launch

@@ -59,6 +59,10 @@ pub enum Command {
     /// Evaluate V2XPnP and the baselines (no fusion, late, early, F-Cooper) on
     /// scenario bags: AP@0.3/0.5/0.7, ADE, FDE, MR, EPA per collaboration mode.
     Eval(Box<cmd::eval::EvalArgs>),
+    /// Measure one part of `scripts/gpu_check.sh` from the installed binary: the agent
+    /// step and 4-agent fusion (fp32 or fp16), or a short training burst's samples per
+    /// second; one JSON object.
+    Bench(Box<cmd::bench::BenchArgs>),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -75,6 +79,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Launch(args) => cmd::launch::run(args, out),
         Command::Train(args) => cmd::train::run(*args, out),
         Command::Eval(args) => cmd::eval::run(*args, out),
+        Command::Bench(args) => cmd::bench::run(*args, out),
     }
 }
 

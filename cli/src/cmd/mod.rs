@@ -1,6 +1,7 @@
 //! One module per subcommand group.
 
 pub mod bag;
+pub mod bench;
 pub mod convert;
 pub mod demo;
 pub mod eval;
