@@ -18,8 +18,10 @@
 #
 # Environment (defaults in brackets): V2XPNP_CHECK_CONFIGS ["lite paper"],
 # V2XPNP_CHECK_POINTS [220000], V2XPNP_CHECK_ITERS [20], V2XPNP_CHECK_WARMUP [3],
-# V2XPNP_CHECK_TRAIN_ITERS [30], V2XPNP_CHECK_PART_TIMEOUT [step parts' seconds: 60],
-# V2XPNP_CHECK_TRAIN_TIMEOUT [120], V2XPNP_CHECK_FP16 [1 on cuda, 0 on cpu].
+# V2XPNP_CHECK_TRAIN_ITERS [30], V2XPNP_CHECK_PART_TIMEOUT [step parts' seconds: 50],
+# V2XPNP_CHECK_TRAIN_TIMEOUT [100], V2XPNP_CHECK_FP16 [1 on cuda, 0 on cpu]: at most
+# 4 x (50 + 5) + 2 x (100 + 5) = 430 s with the defaults. The results file is rewritten
+# after every part, so a check stopped from outside keeps the parts it finished.
 # Exit status 0 when every part ran (fp16 "not supported" counts as ran), 1 otherwise.
 set -uo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -40,8 +42,8 @@ points="${V2XPNP_CHECK_POINTS:-220000}"
 iters="${V2XPNP_CHECK_ITERS:-20}"
 warmup="${V2XPNP_CHECK_WARMUP:-3}"
 train_iters="${V2XPNP_CHECK_TRAIN_ITERS:-30}"
-part_timeout="${V2XPNP_CHECK_PART_TIMEOUT:-60}"
-train_timeout="${V2XPNP_CHECK_TRAIN_TIMEOUT:-120}"
+part_timeout="${V2XPNP_CHECK_PART_TIMEOUT:-50}"
+train_timeout="${V2XPNP_CHECK_TRAIN_TIMEOUT:-100}"
 fp16=0
 [[ "$device" == cuda* ]] && fp16=1
 fp16="${V2XPNP_CHECK_FP16:-$fp16}"
@@ -67,7 +69,7 @@ run_part() {
   names+=("$name")
   printf 'gpu_check: %-18s (timeout %s s) ... ' "$name" "$limit" >&2
   started=$SECONDS
-  timeout --kill-after=10 "$limit" "$v2xpnp" bench --device "$device" --json "$file" "$@" >"$log" 2>&1
+  timeout --kill-after=5 "$limit" "$v2xpnp" bench --device "$device" --json "$file" "$@" >"$log" 2>&1
   rc=$?
   if ((rc == 0)) && [[ -s "$file" ]]; then
     if grep -q '"status": "not supported"' "$file"; then
@@ -75,6 +77,7 @@ run_part() {
     else
       printf 'done (%s s)\n' "$((SECONDS - started))" >&2
     fi
+    write_results
     return
   fi
   failed=1
@@ -87,6 +90,36 @@ run_part() {
     tail -n 20 "$log" | json_string
     printf '}\n'
   } >"$file"
+  write_results
+}
+
+# write_results: the results file from the parts so far (node_latency last).
+write_results() {
+  version="$(cat "$here/../share/v2xpnp/VERSION" 2>/dev/null || "$v2xpnp" --version)"
+  gpu="none"
+  if command -v nvidia-smi >/dev/null 2>&1; then
+    gpu="$(nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>/dev/null | head -n 1)"
+  fi
+  tmp="$out.tmp.$$"
+  {
+    printf '{\n  "version": '
+    printf '%s' "$version" | json_string
+    printf ',\n  "device": "%s",\n  "gpu": ' "$device"
+    printf '%s' "${gpu:-unknown}" | json_string
+    printf ',\n  "host": '
+    uname -srm | json_string
+    printf ',\n  "cpu_cores": %s,\n  "started": "%s",\n  "finished": "%s",\n' "$(nproc)" "$started_at" "$(date -u +%Y-%m-%dT%H:%M:%SZ)"
+    printf '  "targets_ms": {"paper_agent_step_median": 15, "fusion_4_agents_median": 15, "cloud_stamp_to_objects_p99": 50},\n'
+    printf '  "parts": {\n'
+    for i in "${!names[@]}"; do
+      printf '    "%s": ' "${names[$i]}"
+      sed 's/^/    /; 1s/^    //' "$work/$i.json"
+      printf ',\n'
+    done
+    printf '    "node_latency": {"status": "not included", "reason": "needs the node processes, a transport and the bag player: tests/benches/node_latency.rs (cargo bench, a source checkout)"}\n'
+    printf '  }\n}\n'
+  } >"$tmp"
+  mv -f -- "$tmp" "$out"
 }
 
 started_at="$(date -u +%Y-%m-%dT%H:%M:%SZ)"
@@ -102,30 +135,5 @@ for c in $configs; do
   run_part "train/$c" "$train_timeout" --part train --config "$c" --train-iters "$train_iters"
 done
 
-version="$(cat "$here/../share/v2xpnp/VERSION" 2>/dev/null || "$v2xpnp" --version)"
-gpu="none"
-if command -v nvidia-smi >/dev/null 2>&1; then
-  gpu="$(nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>/dev/null | head -n 1)"
-fi
-tmp="$out.tmp.$$"
-{
-  printf '{\n  "version": '
-  printf '%s' "$version" | json_string
-  printf ',\n  "device": "%s",\n  "gpu": ' "$device"
-  printf '%s' "${gpu:-unknown}" | json_string
-  printf ',\n  "host": '
-  uname -srm | json_string
-  printf ',\n  "cpu_cores": %s,\n  "started": "%s",\n  "finished": "%s",\n' "$(nproc)" "$started_at" "$(date -u +%Y-%m-%dT%H:%M:%SZ)"
-  printf '  "targets_ms": {"paper_agent_step_median": 15, "fusion_4_agents_median": 15, "cloud_stamp_to_objects_p99": 50},\n'
-  printf '  "parts": {\n'
-  for i in "${!names[@]}"; do
-    printf '    "%s": ' "${names[$i]}"
-    sed 's/^/    /; 1s/^    //' "$work/$i.json"
-    printf ',\n'
-  done
-  printf '    "node_latency": {"status": "not included", "reason": "needs the node processes, a transport and the bag player: tests/benches/node_latency.rs (cargo bench, a source checkout)"}\n'
-  printf '  }\n}\n'
-} >"$tmp"
-mv -f -- "$tmp" "$out"
 printf 'gpu_check: results in %s\n' "$out" >&2
 exit "$failed"
