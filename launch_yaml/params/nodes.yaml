@@ -11,6 +11,7 @@
     device: cpu                  # cpu, cuda or cuda:N
     features_topic: /v2x/bev_features
     states_topic: /v2x/agent_states
+    communication: one_step      # or multi_step (every frame's map sent, time fused by the ego); agents and fusion nodes must agree
 
 # Every agent node, in any namespace (/cav1/agent_node, /rsu2/agent_node, ...).
 /**/agent_node:

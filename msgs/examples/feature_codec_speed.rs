@@ -33,7 +33,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             resolution_m: 1.6,
             channels_full: 64,
             history_frames: 1,
+            header: v2xpnp_msgs::std_msgs::Header::new(
+                v2xpnp_msgs::builtin_interfaces::Time::from_nanos(1),
+                "cav1/base_link",
+            ),
             frame_stamps: vec![v2xpnp_msgs::builtin_interfaces::Time::from_nanos(1)],
+            frame_poses: vec![v2xpnp_msgs::geometry_msgs::Pose::default()],
             ..Default::default()
         };
         let reps = 400;

@@ -2,6 +2,11 @@
 //! `[frames, channels, height, width]` quantized and compressed for the link, and
 //! decoded back with every declared size checked.
 //!
+//! - **communication** ([`Communication`]): `ONE_STEP` carries one map (the sender's
+//!   history fused by its temporal attention); `MULTI_STEP` carries one map per
+//!   frame the sender has of its last `history_frames` steps, oldest first, each with
+//!   its own stamp (`frame_stamps`) and pose (`frame_poses`); the newest is the
+//!   header's stamp and `pose`.
 //! - **dtype** ([`Dtype`]): `F16` (the default: IEEE half, round to nearest even),
 //!   `F32`, or `I8` with one symmetric scale per message (`value = scale * int8`,
 //!   `scale = max |value| / 127`, `1.0` for an all-zero map; `BevFeature.scale`).
@@ -13,21 +18,25 @@
 //! - `raw_size` is the size after decompression:
 //!   `frames * channels * height * width * element size`.
 //!
-//! [`encode`] fills the payload fields of a message whose identity, pose and grid the
-//! caller set; [`decode`] runs [`validate`] (everything but the payload bytes) and
-//! then decompresses and converts, refusing a payload that does not decompress to
-//! exactly `raw_size` bytes or that holds a non-finite value. Every failure is a
-//! [`FeatureError`] naming the field and the values.
+//! [`encode`] fills the payload fields of a message whose identity, stamps, poses and
+//! grid the caller set; [`decode`] runs [`validate`] (everything but the payload
+//! bytes) and then decompresses and converts, refusing a payload that does not
+//! decompress to exactly `raw_size` bytes or that holds a non-finite value. Every
+//! failure is a [`FeatureError`] naming the field and the values.
 //!
 //! ```
 //! use v2xpnp_msgs::builtin_interfaces::Time;
 //! use v2xpnp_msgs::feature::{decode, encode, Codec, Dtype, Shape};
+//! use v2xpnp_msgs::geometry_msgs::Pose;
+//! use v2xpnp_msgs::std_msgs::Header;
 //! use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 //!
 //! let mut msg = BevFeature {
+//!     header: Header::new(Time::from_nanos(5), "cav1/base_link"),
 //!     x_min_m: -4.0, x_max_m: 4.0, y_min_m: -2.0, y_max_m: 2.0, resolution_m: 1.0,
 //!     channels_full: 4, history_frames: 1,
 //!     frame_stamps: vec![Time::from_nanos(5)],
+//!     frame_poses: vec![Pose::default()],
 //!     ..Default::default()
 //! };
 //! let shape = Shape { frames: 1, channels: 2, height: 4, width: 8 };
@@ -40,11 +49,56 @@
 //! # Ok::<(), v2xpnp_msgs::feature::FeatureError>(())
 //! ```
 
+use serde::{Deserialize, Serialize};
+
+use crate::geometry_msgs::Pose;
 use crate::v2xpnp_msgs::BevFeature;
 
 /// The largest `raw_size` accepted (256 MiB): a corrupt header cannot make a
 /// receiver allocate more.
 pub const MAX_RAW_SIZE: u64 = 256 << 20;
+
+/// What a message's maps are: one fused map per step, or one map per frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Communication {
+    /// One map per step: the sender fuses its history (the default, the product).
+    #[default]
+    OneStep,
+    /// Every frame's own map: the receiver fuses time (for comparison).
+    MultiStep,
+}
+
+impl Communication {
+    /// The `BevFeature.COMMUNICATION_*` code.
+    pub fn code(self) -> u8 {
+        match self {
+            Communication::OneStep => BevFeature::COMMUNICATION_ONE_STEP,
+            Communication::MultiStep => BevFeature::COMMUNICATION_MULTI_STEP,
+        }
+    }
+    /// The communication of a `BevFeature.COMMUNICATION_*` code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            BevFeature::COMMUNICATION_ONE_STEP => Some(Communication::OneStep),
+            BevFeature::COMMUNICATION_MULTI_STEP => Some(Communication::MultiStep),
+            _ => None,
+        }
+    }
+    /// Its parameter spelling: `one_step` or `multi_step`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Communication::OneStep => "one_step",
+            Communication::MultiStep => "multi_step",
+        }
+    }
+}
+
+impl std::fmt::Display for Communication {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// Element type of the payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -171,6 +225,12 @@ pub enum FeatureError {
     /// `codec` is none of the `CODEC_*` codes.
     #[error("unknown codec {0} (expected 0 NONE or 1 LZ4)")]
     UnknownCodec(u8),
+    /// `communication` is none of the `COMMUNICATION_*` codes.
+    #[error("unknown communication {0} (expected 0 ONE_STEP or 1 MULTI_STEP)")]
+    UnknownCommunication(u8),
+    /// A one-step message with other than one map.
+    #[error("frames {0}: one-step communication carries one map")]
+    OneStepFrames(u32),
     /// A size field is zero.
     #[error("`{field}` is 0: a feature map needs at least one {field}")]
     ZeroSize {
@@ -214,7 +274,33 @@ pub enum FeatureError {
         /// `frames`.
         frames: u32,
     },
-    /// More frames than fused history.
+    /// `frame_poses` has not one pose per frame.
+    #[error("frame_poses has {poses} entries for {frames} frames")]
+    FramePoses {
+        /// Entries.
+        poses: usize,
+        /// `frames`.
+        frames: u32,
+    },
+    /// `frame_stamps` is not strictly increasing.
+    #[error("frame_stamps[{index}] = {stamp_ns} ns is not after frame_stamps[{}] = {previous_ns} ns (oldest first)", index - 1)]
+    FrameOrder {
+        /// The first entry out of order (>= 1).
+        index: usize,
+        /// Its stamp.
+        stamp_ns: i64,
+        /// The entry before it.
+        previous_ns: i64,
+    },
+    /// The newest frame is not the header's stamp.
+    #[error("the last of frame_stamps ({newest_ns} ns) is not header.stamp ({header_ns} ns)")]
+    NewestFrame {
+        /// The last entry of `frame_stamps`.
+        newest_ns: i64,
+        /// `header.stamp`.
+        header_ns: i64,
+    },
+    /// More frames than history.
     #[error("frames {frames} exceeds history_frames {history_frames}")]
     Frames {
         /// `frames`.
@@ -290,10 +376,12 @@ pub enum FeatureError {
     },
 }
 
-/// Checks everything of a message but its payload bytes: dtype and codec known,
-/// sizes non-zero and multiplying to `raw_size`, one stamp per frame, a finite
-/// grid consistent with `height` x `width`, a finite pose with a unit quaternion, and
-/// a finite positive scale for `I8`.
+/// Checks everything of a message but its payload bytes: dtype, codec and
+/// communication known, sizes non-zero and multiplying to `raw_size`, one map for
+/// one-step communication and at most `history_frames`, one stamp and one pose per
+/// frame, stamps strictly increasing up to `header.stamp`, a finite grid consistent
+/// with `height` x `width`, finite poses with unit quaternions (the last of
+/// `frame_poses` equal to `pose`), and a finite positive scale for `I8`.
 ///
 /// # Errors
 ///
@@ -301,6 +389,8 @@ pub enum FeatureError {
 pub fn validate(msg: &BevFeature) -> Result<(Dtype, Codec), FeatureError> {
     let dtype = Dtype::from_code(msg.dtype).ok_or(FeatureError::UnknownDtype(msg.dtype))?;
     let codec = Codec::from_code(msg.codec).ok_or(FeatureError::UnknownCodec(msg.codec))?;
+    let communication = Communication::from_code(msg.communication)
+        .ok_or(FeatureError::UnknownCommunication(msg.communication))?;
     let shape = Shape::of(msg);
     for (field, v) in [
         ("frames", shape.frames),
@@ -336,14 +426,35 @@ pub fn validate(msg: &BevFeature) -> Result<(Dtype, Codec), FeatureError> {
             frames: shape.frames,
         });
     }
+    if communication == Communication::OneStep && shape.frames != 1 {
+        return Err(FeatureError::OneStepFrames(shape.frames));
+    }
     if shape.frames > msg.history_frames.max(1) {
         return Err(FeatureError::Frames {
             frames: shape.frames,
             history_frames: msg.history_frames,
         });
     }
+    if msg.frame_poses.len() != shape.frames as usize {
+        return Err(FeatureError::FramePoses {
+            poses: msg.frame_poses.len(),
+            frames: shape.frames,
+        });
+    }
+    validate_stamps(msg)?;
     validate_grid(msg)?;
-    validate_pose(msg)?;
+    validate_pose(&msg.pose, "pose")?;
+    for (i, p) in msg.frame_poses.iter().enumerate() {
+        validate_pose(p, &format!("frame_poses[{i}]"))?;
+    }
+    if let Some(newest) = msg.frame_poses.last() {
+        if !same_pose(newest, &msg.pose) {
+            return Err(FeatureError::Pose(format!(
+                "the last of frame_poses {:?} is not pose {:?}",
+                newest, msg.pose
+            )));
+        }
+    }
     if dtype == Dtype::I8 && !(msg.scale.is_finite() && msg.scale > 0.0) {
         return Err(FeatureError::Scale(msg.scale));
     }
@@ -387,28 +498,63 @@ fn validate_grid(msg: &BevFeature) -> Result<(), FeatureError> {
     Ok(())
 }
 
-fn validate_pose(msg: &BevFeature) -> Result<(), FeatureError> {
-    let p = &msg.pose.position;
-    let q = &msg.pose.orientation;
+/// Oldest first, strictly increasing, the newest the header's stamp.
+fn validate_stamps(msg: &BevFeature) -> Result<(), FeatureError> {
+    let stamps: Vec<i64> = msg.frame_stamps.iter().map(|t| t.as_nanos()).collect();
+    for (i, w) in stamps.windows(2).enumerate() {
+        if w[1] <= w[0] {
+            return Err(FeatureError::FrameOrder {
+                index: i + 1,
+                stamp_ns: w[1],
+                previous_ns: w[0],
+            });
+        }
+    }
+    let header_ns = msg.header.stamp.as_nanos();
+    match stamps.last() {
+        Some(&newest_ns) if newest_ns != header_ns => Err(FeatureError::NewestFrame {
+            newest_ns,
+            header_ns,
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn validate_pose(pose: &Pose, name: &str) -> Result<(), FeatureError> {
+    let p = &pose.position;
+    let q = &pose.orientation;
     let all = [p.x, p.y, p.z, q.x, q.y, q.z, q.w];
     if all.iter().any(|v| !v.is_finite()) {
         return Err(FeatureError::Pose(format!(
-            "non-finite position ({}, {}, {}) or orientation ({}, {}, {}, {})",
+            "{name}: non-finite position ({}, {}, {}) or orientation ({}, {}, {}, {})",
             p.x, p.y, p.z, q.x, q.y, q.z, q.w
         )));
     }
     let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
     if (norm - 1.0).abs() > 1e-3 {
         return Err(FeatureError::Pose(format!(
-            "orientation quaternion has norm {norm}, not 1"
+            "{name}: orientation quaternion has norm {norm}, not 1"
         )));
     }
     Ok(())
 }
 
+/// The same pose up to rounding (1e-6 in metres and in quaternion components): the
+/// newest frame's pose is the header's.
+fn same_pose(a: &Pose, b: &Pose) -> bool {
+    let (p, q) = (&a.position, &b.position);
+    let (r, s) = (&a.orientation, &b.orientation);
+    [p.x - q.x, p.y - q.y, p.z - q.z]
+        .iter()
+        .all(|d| d.abs() <= 1e-6)
+        && [r.x - s.x, r.y - s.y, r.z - s.z, r.w - s.w]
+            .iter()
+            .all(|d| d.abs() <= 1e-6)
+}
+
 /// Quantizes and compresses `values` (row-major `shape`) into `msg`'s payload fields:
 /// `frames`, `channels`, `height`, `width`, `dtype`, `scale`, `codec`, `raw_size` and
-/// `payload`. Identity, stamps, pose and grid are the caller's.
+/// `payload`. Identity, communication, stamps, poses and grid are the caller's.
 ///
 /// # Errors
 ///
@@ -590,6 +736,8 @@ pub fn f16_to_f32(h: u16) -> f32 {
 mod tests {
     use super::*;
     use crate::builtin_interfaces::Time;
+    use crate::geometry_msgs::{Point, Quaternion};
+    use crate::std_msgs::Header;
 
     fn shape() -> Shape {
         Shape {
@@ -602,6 +750,7 @@ mod tests {
 
     fn header() -> BevFeature {
         BevFeature {
+            header: Header::new(Time::from_nanos(1_000), "cav1/base_link"),
             agent_id: "cav1".into(),
             x_min_m: -8.0,
             x_max_m: 8.0,
@@ -611,8 +760,42 @@ mod tests {
             channels_full: 24,
             history_frames: 5,
             frame_stamps: vec![Time::from_nanos(1_000)],
+            frame_poses: vec![Pose::default()],
             ..Default::default()
         }
+    }
+
+    /// A pose at (x, 2, 0) turned by `yaw` about z.
+    fn pose(x: f64, yaw: f64) -> Pose {
+        Pose {
+            position: Point { x, y: 2.0, z: 0.0 },
+            orientation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: (yaw / 2.0).sin(),
+                w: (yaw / 2.0).cos(),
+            },
+        }
+    }
+
+    /// A multi-step message of `n` frames 0.5 s apart, the newest at 1000 ns.
+    fn multi_step(n: u32) -> (BevFeature, Vec<f32>) {
+        let mut msg = header();
+        msg.communication = Communication::MultiStep.code();
+        msg.frame_stamps = (0..n)
+            .map(|k| Time::from_nanos(1_000 - i64::from(n - 1 - k) * 500_000_000))
+            .collect();
+        msg.frame_poses = (0..n)
+            .map(|k| pose(f64::from(k), 0.1 * f64::from(k)))
+            .collect();
+        msg.pose = pose(f64::from(n - 1), 0.1 * f64::from(n - 1));
+        let shape = Shape {
+            frames: n,
+            ..shape()
+        };
+        let v = values(shape.len());
+        encode(&mut msg, shape, &v, Dtype::F16, Codec::Lz4).unwrap();
+        (msg, v)
     }
 
     fn values(n: usize) -> Vec<f32> {
@@ -648,6 +831,61 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn multi_step_messages_carry_a_stamp_and_a_pose_per_frame() {
+        let (msg, v) = multi_step(3);
+        assert_eq!(msg.frames, 3);
+        assert_eq!(validate(&msg), Ok((Dtype::F16, Codec::Lz4)));
+        let back = decode(&msg).unwrap();
+        assert_eq!(back.shape.frames, 3);
+        assert_eq!(back.values.len(), v.len());
+        assert_eq!(
+            Communication::from_code(msg.communication),
+            Some(Communication::MultiStep)
+        );
+        let check = |f: &dyn Fn(&mut BevFeature), want: &str| {
+            let mut m = msg.clone();
+            f(&mut m);
+            let e = decode(&m).unwrap_err().to_string();
+            assert!(e.contains(want), "{e:?} lacks {want:?}");
+        };
+        check(
+            &|m| {
+                m.frame_poses.pop();
+            },
+            "frame_poses has 2 entries for 3 frames",
+        );
+        check(&|m| m.frame_stamps.swap(0, 1), "frame_stamps[1] = ");
+        check(
+            &|m| m.frame_stamps[1] = m.frame_stamps[0].clone(),
+            "is not after frame_stamps[0]",
+        );
+        check(
+            &|m| m.header.stamp = Time::from_nanos(2_000),
+            "the last of frame_stamps (1000 ns) is not header.stamp (2000 ns)",
+        );
+        check(&|m| m.pose = pose(9.0, 0.0), "the last of frame_poses");
+        check(
+            &|m| m.frame_poses[0].position.y = f64::NAN,
+            "frame_poses[0]: non-finite",
+        );
+        check(
+            &|m| m.frame_poses[1].orientation.w = 3.0,
+            "frame_poses[1]: orientation",
+        );
+        check(&|m| m.communication = 7, "unknown communication 7");
+        check(
+            &|m| m.communication = Communication::OneStep.code(),
+            "frames 3: one-step communication carries one map",
+        );
+        check(
+            &|m| m.history_frames = 2,
+            "frames 3 exceeds history_frames 2",
+        );
+        assert_eq!(Communication::default(), Communication::OneStep);
+        assert_eq!(Communication::MultiStep.to_string(), "multi_step");
     }
 
     #[test]
@@ -804,7 +1042,24 @@ mod tests {
                 m.raw_size *= 6;
                 m.frame_stamps = vec![Time::default(); 6];
             },
+            "one-step communication carries one map",
+        );
+        check(
+            &|m| {
+                m.communication = Communication::MultiStep.code();
+                m.frames = 6;
+                m.raw_size *= 6;
+                m.frame_stamps = vec![Time::default(); 6];
+            },
             "exceeds history_frames",
+        );
+        check(
+            &|m| m.frame_poses.clear(),
+            "frame_poses has 0 entries for 1 frames",
+        );
+        check(
+            &|m| m.frame_stamps = vec![Time::from_nanos(999)],
+            "is not header.stamp",
         );
         check(&|m| m.resolution_m = 0.0, "not positive");
         check(&|m| m.resolution_m = f32::NAN, "resolution_m is NaN");

@@ -15,10 +15,14 @@
 //!   through `map_from_base * base_from_sensor`, exactly as training does), with
 //!   intensities scaled by `intensity_max` onto [0, 1] ([`scale_intensity`]), encodes
 //!   it ([`Runtime::encode_frame`]), keeps it in the [`History`], fuses the last
-//!   `history_frames` slots a period apart (tolerance a quarter period) with
-//!   [`Runtime::agent_feature`], and publishes an `AgentState` and then the
-//!   `BevFeature` (F16, LZ4; one frame; pose = the model frame; frame
-//!   `base_frame`; `model_id` from the runtime; `sequence` +1 per feature).
+//!   `history_frames` slots a period apart (tolerance a quarter period), and
+//!   publishes an `AgentState` and then the `BevFeature` (F16, LZ4; pose = the model
+//!   frame; frame `base_frame`; `model_id` from the runtime; `sequence` +1 per
+//!   feature). What the feature carries is `communication`: `one_step` (the
+//!   default) one map, the slots fused by [`Runtime::agent_feature`];
+//!   `multi_step` one map per present slot, oldest first, each frame's own
+//!   [`Runtime::frame_message`], with its stamp and model frame in `frame_stamps`
+//!   and `frame_poses` (what `v2xpnp eval`'s `v2xpnp_multistep` sends).
 //! - **Pose** at the cloud's stamp by the one lookup policy (`v2xpnp_vocab::pose_at`:
 //!   interpolated between the samples around it, else the nearest within
 //!   [`ODOMETRY_TOLERANCE_NS`]), for odometry and for every moving `/tf` edge alike.
@@ -46,9 +50,9 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
-use v2xpnp_models::runtime::{History, Runtime};
+use v2xpnp_models::runtime::{FrameFeature, History, Runtime};
 use v2xpnp_msgs::builtin_interfaces::Time;
-use v2xpnp_msgs::feature::{self, Codec, Dtype, Shape};
+use v2xpnp_msgs::feature::{self, Codec, Communication, Dtype, Shape};
 use v2xpnp_msgs::geometry_msgs::{TransformStamped, Twist};
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{read_points, Points, ReadOptions};
@@ -818,22 +822,8 @@ impl<'r> AgentNode<'r> {
         let slots = self
             .history
             .slots(t_frames, self.period_ns, self.period_ns / 4);
-        let tensor = match self.runtime.agent_feature(&slots) {
-            Ok(t) => t,
-            Err(e) => {
-                self.drops
-                    .drop("inference", format!("step at {stamp} ns: {e}"));
-                return;
-            }
-        };
-        let values = match tensor
-            .f_flatten(0, -1)
-            .and_then(|t| t.f_to_kind(tch::Kind::Float))
-            .and_then(|t| t.f_to_device(tch::Device::Cpu))
-            .map_err(|e| e.to_string())
-            .and_then(|t| Vec::<f32>::try_from(&t).map_err(|e| e.to_string()))
-        {
-            Ok(v) => v,
+        let link = match link_maps(self.runtime, self.p.communication, &slots) {
+            Ok(l) => l,
             Err(e) => {
                 self.drops
                     .drop("inference", format!("step at {stamp} ns: {e}"));
@@ -858,17 +848,19 @@ impl<'r> AgentNode<'r> {
             y_max_m: cfg.grid.y_max_m as f32,
             resolution_m: cfg.grid.feature_res_m() as f32,
             channels_full: cfg.backbone.out_channels as u32,
+            communication: self.p.communication.code(),
             history_frames: t_frames as u32,
-            frame_stamps: vec![Time::from_nanos(stamp)],
+            frame_stamps: link.frames.iter().map(|f| Time::from_nanos(f.0)).collect(),
+            frame_poses: link.frames.iter().map(|f| f.1.to_pose()).collect(),
             ..Default::default()
         };
         let shape = Shape {
-            frames: 1,
+            frames: link.frames.len() as u32,
             channels: c as u32,
             height: h as u32,
             width: w as u32,
         };
-        if let Err(e) = feature::encode(&mut msg, shape, &values, Dtype::F16, Codec::Lz4) {
+        if let Err(e) = feature::encode(&mut msg, shape, &link.values, Dtype::F16, Codec::Lz4) {
             self.drops
                 .drop("feature_encode", format!("step at {stamp} ns: {e}"));
             return;
@@ -910,6 +902,57 @@ impl<'r> AgentNode<'r> {
             self.drops.drop("publish", e);
         }
     }
+}
+
+/// The maps of one step's BevFeature: `(stamp, model frame)` of each map, oldest
+/// first, and their values, row-major `[frames, C / r, H, W]`.
+struct LinkMaps {
+    frames: Vec<(i64, Pose2)>,
+    values: Vec<f32>,
+}
+
+/// What `communication` sends for the history `slots` (oldest first, the current
+/// one present): one-step, the slots fused into one map ([`Runtime::agent_feature`],
+/// stamped with the current frame); multi-step, every present slot's own map
+/// ([`Runtime::frame_message`]), as `v2xpnp eval`'s multi-step method sends them.
+fn link_maps(
+    runtime: &Runtime,
+    communication: Communication,
+    slots: &[Option<&FrameFeature>],
+) -> std::result::Result<LinkMaps, String> {
+    let Some(Some(current)) = slots.last() else {
+        return Err("the current frame is missing".into());
+    };
+    match communication {
+        Communication::OneStep => {
+            let fused = runtime.agent_feature(slots).map_err(|e| e.to_string())?;
+            Ok(LinkMaps {
+                frames: vec![(current.stamp_ns, current.pose)],
+                values: tensor_values(&fused)?,
+            })
+        }
+        Communication::MultiStep => {
+            let mut out = LinkMaps {
+                frames: Vec::with_capacity(slots.len()),
+                values: Vec::new(),
+            };
+            for f in slots.iter().flatten() {
+                let map = runtime.frame_message(f).map_err(|e| e.to_string())?;
+                out.values.extend(tensor_values(&map)?);
+                out.frames.push((f.stamp_ns, f.pose));
+            }
+            Ok(out)
+        }
+    }
+}
+
+/// A tensor's values as f32 on the CPU, row-major.
+fn tensor_values(t: &tch::Tensor) -> std::result::Result<Vec<f32>, String> {
+    t.f_flatten(0, -1)
+        .and_then(|t| t.f_to_kind(tch::Kind::Float))
+        .and_then(|t| t.f_to_device(tch::Device::Cpu))
+        .map_err(|e| e.to_string())
+        .and_then(|t| Vec::<f32>::try_from(&t).map_err(|e| e.to_string()))
 }
 
 // ---------------------------------------------------------------------------------
@@ -1039,8 +1082,13 @@ pub struct AgentNodeParams {
     pub states_topic: String,
     /// Steps per second (one BevFeature per step, aligned to cloud stamps).
     pub step_hz: f64,
-    /// Frames of history fused per step, the current one included (T).
+    /// Frames of history per step, the current one included (T): fused here
+    /// (`one_step`) or sent (`multi_step`).
     pub history_frames: u32,
+    /// What each BevFeature carries: `one_step` (one map, the history fused here; the
+    /// product) or `multi_step` (every frame's own map of the last `history_frames`
+    /// steps; the fusion node fuses time). The fusion nodes must expect the same.
+    pub communication: Communication,
     /// Model configuration YAML (`models/configs/lite.yaml`).
     pub model_config: String,
     /// Safetensors weights; empty: untrained (random) weights, with a warning.
@@ -1078,6 +1126,7 @@ impl Default for AgentNodeParams {
             states_topic: topics::AGENT_STATES.into(),
             step_hz: 2.0,
             history_frames: 5,
+            communication: Communication::OneStep,
             model_config: "models/configs/lite.yaml".into(),
             weights: String::new(),
             transport: TransportKind::Iceoryx2,

@@ -19,9 +19,19 @@
 //!   [`FusionNode::drops`] and logged rate-limited: `mode` (the collaboration mode
 //!   excludes the peer's type), `model_id` (another encoder), `stale` (older than
 //!   `max_delay_secs` before `t`), `future` (more than `max_delay_secs` after `t`),
-//!   `out_of_range` (model frames farther apart than `comm_range_m`, planar), `decode`
-//!   (the payload fails [`feature::decode`] or has another shape than the link),
-//!   `capacity` (beyond the model's `fusion.max_agents`, farthest first).
+//!   `communication` (a one-step feature to a `multi_step` node or the other way
+//!   round; the ego's own too, which skips the step), `out_of_range` (model frames
+//!   farther apart than `comm_range_m`, planar), `decode` (the payload fails
+//!   [`feature::decode`], has another shape than the link, or a multi-step frame
+//!   fits none of the model's history steps), `capacity` (beyond the model's
+//!   `fusion.max_agents`, farthest first).
+//! - **How** (`communication`): `one_step` fuses one map per agent
+//!   ([`Runtime::fuse`]); `multi_step` puts each agent's frames into the model's
+//!   `temporal.history_frames` slots `temporal.frame_period_secs` apart by their
+//!   age before the agent's newest (within a quarter period; a missing step is an
+//!   empty slot) and fuses time and agents at the ego ([`Runtime::fuse_multi_step`]),
+//!   each frame warped by its own pose: what `v2xpnp eval`'s `v2xpnp_multistep`
+//!   computes.
 //! - **Outputs**: `PredictedObjects` and `MarkerArray` in `map`, stamped `t`
 //!   ([`crate::convert`] has the field conventions), also when nothing is detected.
 //!   Object ids are stable across steps: a [`Tracker`] associates each step's
@@ -45,9 +55,9 @@ use serde::{Deserialize, Serialize};
 use tch::Tensor;
 use v2xpnp_eval::tracking::{Tracker, TrackerConfig};
 use v2xpnp_models::map::MapPolyline;
-use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
+use v2xpnp_models::runtime::{AgentFeature, AgentFrames, Detection, Runtime, SentFrame};
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
-use v2xpnp_msgs::feature::{self, Shape};
+use v2xpnp_msgs::feature::{self, Communication};
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature, VectorMap};
 use v2xpnp_msgs::visualization_msgs::MarkerArray;
 use v2xpnp_msgs::RosMessage;
@@ -161,6 +171,13 @@ pub struct FusionStats {
 struct Received {
     msg: BevFeature,
     receive_ns: Option<u64>,
+}
+
+/// One agent's decoded feature, as the fusion of `communication` takes it.
+#[derive(Debug)]
+enum LinkInput {
+    OneStep(AgentFeature),
+    MultiStep(AgentFrames),
 }
 
 /// One fusion node over any transport (see the module docs).
@@ -624,21 +641,57 @@ impl<'r> FusionNode<'r> {
         true
     }
 
-    fn decode_tensor(&self, msg: &BevFeature) -> std::result::Result<Tensor, String> {
+    /// Decodes `msg` into what the fusion of this node's `communication` takes (the
+    /// caller checked that `msg` is of that communication).
+    fn decode_link(&self, msg: &BevFeature) -> std::result::Result<LinkInput, String> {
         let map = feature::decode(msg).map_err(|e| e.to_string())?;
         let (c, h, w) = self.runtime.link_shape();
-        let want = Shape {
-            frames: 1,
-            channels: c as u32,
-            height: h as u32,
-            width: w as u32,
-        };
-        if map.shape != want {
-            return Err(format!("shape {:?}, the link carries {want:?}", map.shape));
+        let got = (
+            i64::from(map.shape.channels),
+            i64::from(map.shape.height),
+            i64::from(map.shape.width),
+        );
+        if got != (c, h, w) {
+            return Err(format!(
+                "maps of {} x {} x {}, the link carries {c} x {h} x {w}",
+                got.0, got.1, got.2
+            ));
         }
-        Tensor::f_from_slice(&map.values)
-            .and_then(|t| t.f_view([c, h, w]))
-            .map_err(|e| e.to_string())
+        let frames = i64::from(map.shape.frames);
+        let values = Tensor::f_from_slice(&map.values)
+            .and_then(|t| t.f_view([frames, c, h, w]))
+            .map_err(|e| e.to_string())?;
+        match self.p.communication {
+            Communication::OneStep => Ok(LinkInput::OneStep(AgentFeature {
+                agent_type: msg.agent_type,
+                pose: Pose2::of_pose(&msg.pose),
+                feature: values.f_squeeze_dim(0).map_err(|e| e.to_string())?,
+            })),
+            Communication::MultiStep => {
+                let cfg = &self.runtime.cfg().temporal;
+                let slots = multi_step_slots(
+                    &msg.frame_stamps
+                        .iter()
+                        .map(|s| s.as_nanos())
+                        .collect::<Vec<_>>(),
+                    cfg.history_frames,
+                    (cfg.frame_period_secs * 1e9).round() as i64,
+                )?;
+                let mut frames: Vec<Option<SentFrame>> =
+                    (0..cfg.history_frames).map(|_| None).collect();
+                for (i, slot) in slots.into_iter().enumerate() {
+                    frames[slot] = Some(SentFrame {
+                        stamp_ns: msg.frame_stamps[i].as_nanos(),
+                        pose: Pose2::of_pose(&msg.frame_poses[i]),
+                        feature: values.f_get(i as i64).map_err(|e| e.to_string())?,
+                    });
+                }
+                Ok(LinkInput::MultiStep(AgentFrames {
+                    agent_type: msg.agent_type,
+                    frames,
+                }))
+            }
+        }
     }
 
     fn fuse_pending(&mut self) {
@@ -658,7 +711,18 @@ impl<'r> FusionNode<'r> {
             );
             return;
         }
-        let ego_feature = match self.decode_tensor(&ego.msg) {
+        let want = self.p.communication;
+        if ego.msg.communication != want.code() {
+            self.drops.drop(
+                "communication",
+                format!(
+                    "{me} (ego) at {t} ns: {}, this node expects {want}",
+                    communication_name(ego.msg.communication)
+                ),
+            );
+            return;
+        }
+        let ego_feature = match self.decode_link(&ego.msg) {
             Ok(f) => f,
             Err(e) => {
                 self.drops
@@ -673,7 +737,7 @@ impl<'r> FusionNode<'r> {
             receive_ns: ego.receive_ns,
             ..Default::default()
         };
-        let mut candidates: Vec<(f64, String, AgentFeature)> = Vec::new();
+        let mut candidates: Vec<(f64, String, LinkInput)> = Vec::new();
         let mut dropped: Vec<(String, &'static str, String)> = Vec::new();
         for (id, buf) in &self.peers {
             let Some(r) = buf
@@ -716,6 +780,17 @@ impl<'r> FusionNode<'r> {
                 ));
                 continue;
             }
+            if m.communication != want.code() {
+                dropped.push((
+                    id.clone(),
+                    "communication",
+                    format!(
+                        "{}, this node expects {want}",
+                        communication_name(m.communication)
+                    ),
+                ));
+                continue;
+            }
             if t - s > max_delay {
                 dropped.push((
                     id.clone(),
@@ -751,16 +826,8 @@ impl<'r> FusionNode<'r> {
                 ));
                 continue;
             }
-            match self.decode_tensor(m) {
-                Ok(f) => candidates.push((
-                    d,
-                    id.clone(),
-                    AgentFeature {
-                        agent_type: m.agent_type,
-                        pose,
-                        feature: f,
-                    },
-                )),
+            match self.decode_link(m) {
+                Ok(f) => candidates.push((d, id.clone(), f)),
                 Err(e) => dropped.push((id.clone(), "decode", e)),
             }
         }
@@ -779,11 +846,7 @@ impl<'r> FusionNode<'r> {
                 .drop(reason, format!("{id} at step {t} ns: {detail}"));
             report.dropped.push((id.clone(), reason));
         }
-        let mut agents = vec![AgentFeature {
-            agent_type: ego.msg.agent_type,
-            pose: ego_pose,
-            feature: ego_feature,
-        }];
+        let mut agents = vec![ego_feature];
         for (_, id, a) in candidates {
             report.fused.push(id);
             agents.push(a);
@@ -798,7 +861,7 @@ impl<'r> FusionNode<'r> {
             *self.tally.entry((id.clone(), reason)).or_insert(0) += 1;
         }
         let t1 = Instant::now();
-        let detections: Vec<Detection> = match self.runtime.fuse(&agents, self.map.as_deref()) {
+        let detections: Vec<Detection> = match self.fuse(agents) {
             Ok(d) => d,
             Err(e) => {
                 self.drops.drop("inference", format!("step at {t} ns: {e}"));
@@ -835,6 +898,81 @@ impl<'r> FusionNode<'r> {
         }
         self.last = Some(report);
     }
+
+    /// Fuses `agents` (the ego first, every one decoded for this node's
+    /// communication).
+    fn fuse(&self, agents: Vec<LinkInput>) -> std::result::Result<Vec<Detection>, String> {
+        let map = self.map.as_deref();
+        let mixed = || "features of both communications in one step".to_string();
+        let result = match self.p.communication {
+            Communication::OneStep => {
+                let features = agents
+                    .into_iter()
+                    .map(|a| match a {
+                        LinkInput::OneStep(f) => Ok(f),
+                        LinkInput::MultiStep(_) => Err(mixed()),
+                    })
+                    .collect::<std::result::Result<Vec<_>, _>>()?;
+                self.runtime.fuse(&features, map)
+            }
+            Communication::MultiStep => {
+                let frames = agents
+                    .into_iter()
+                    .map(|a| match a {
+                        LinkInput::MultiStep(f) => Ok(f),
+                        LinkInput::OneStep(_) => Err(mixed()),
+                    })
+                    .collect::<std::result::Result<Vec<_>, _>>()?;
+                self.runtime.fuse_multi_step(&frames, map)
+            }
+        };
+        result.map_err(|e| e.to_string())
+    }
+}
+
+/// A `BevFeature.communication` code in words.
+fn communication_name(code: u8) -> String {
+    Communication::from_code(code).map_or_else(
+        || format!("communication {code}"),
+        |c| format!("a {c} feature"),
+    )
+}
+
+/// The history slot (0 the oldest of `t`, `t - 1` the current one) of each of a
+/// multi-step feature's frames, from their stamps (oldest first, the last the
+/// newest): the step `k` periods before the newest whose stamp is within a quarter
+/// period of the frame's; a frame near none of the `t` steps, or two in one slot,
+/// are refused.
+pub fn multi_step_slots(
+    stamps_ns: &[i64],
+    t: usize,
+    period_ns: i64,
+) -> std::result::Result<Vec<usize>, String> {
+    let (Some(&newest), true) = (stamps_ns.last(), period_ns > 0) else {
+        return Err("no frame".into());
+    };
+    let mut taken = vec![false; t];
+    let mut out = Vec::with_capacity(stamps_ns.len());
+    for (i, &s) in stamps_ns.iter().enumerate() {
+        let age = newest - s;
+        let back = (age + period_ns / 2).div_euclid(period_ns);
+        let off = (age - back * period_ns).abs();
+        if back < 0 || back >= t as i64 || off > period_ns / 4 {
+            return Err(format!(
+                "frame {i} at {s} ns is {:.3} s before the newest: not one of the model's {t}                  steps {:.3} s apart (within a quarter period)",
+                age as f64 * 1e-9,
+                period_ns as f64 * 1e-9
+            ));
+        }
+        let slot = t - 1 - back as usize;
+        if std::mem::replace(&mut taken[slot], true) {
+            return Err(format!(
+                "frame {i} at {s} ns falls into the step {back} periods back, as an earlier frame"
+            ));
+        }
+        out.push(slot);
+    }
+    Ok(out)
 }
 
 // ---------------------------------------------------------------------------------
@@ -868,6 +1006,10 @@ pub struct FusionNodeParams {
     /// Peer features older than this relative to the ego's newest are dropped, in
     /// seconds.
     pub max_delay_secs: f64,
+    /// What the features carry and how they are fused: `one_step` (one fused map per
+    /// agent; the product) or `multi_step` (every frame's map; time fused here). A
+    /// feature of the other kind is dropped (`communication`).
+    pub communication: Communication,
     /// Model configuration YAML.
     pub model_config: String,
     /// Safetensors weights; empty: untrained (random) weights, with a warning.
@@ -909,6 +1051,7 @@ impl Default for FusionNodeParams {
             markers_topic: topics::MARKERS.into(),
             comm_range_m: 50.0,
             max_delay_secs: 0.5,
+            communication: Communication::OneStep,
             model_config: "models/configs/lite.yaml".into(),
             weights: String::new(),
             transport: TransportKind::Iceoryx2,

@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use v2xpnp_msgs::feature::Communication;
 use v2xpnp_nodes::agent::{AgentNodeParams, CloudQos, PoseSource, StaticPose};
 use v2xpnp_nodes::fusion::FusionNodeParams;
 use v2xpnp_nodes::map::MapNodeParams;
@@ -131,6 +132,7 @@ fn check_agent(
         states_topic: "/v2x/agent_states".into(),
         step_hz: 2.0,
         history_frames: 5,
+        communication: Communication::OneStep,
         step_budget_ms: 0.0,
         diagnostics_topic: "/diagnostics".into(),
         processing_time_topic: "~/debug/processing_time_ms".into(),
@@ -186,6 +188,7 @@ fn check_fusion(
         markers_topic: "perception/markers".into(),
         comm_range_m: 50.0,
         max_delay_secs: 0.5,
+        communication: Communication::OneStep,
         step_budget_ms: 500.0,
         diagnostics_topic: "/diagnostics".into(),
         processing_time_topic: "~/debug/processing_time_ms".into(),

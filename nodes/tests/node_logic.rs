@@ -13,7 +13,7 @@ use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::runtime::Runtime;
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::builtin_interfaces::Time;
-use v2xpnp_msgs::feature;
+use v2xpnp_msgs::feature::{self, Communication};
 use v2xpnp_msgs::geometry_msgs::{Pose, Transform, TransformStamped, Vector3};
 use v2xpnp_msgs::nav_msgs::Odometry;
 use v2xpnp_msgs::pointcloud::{write_points, Points};
@@ -27,7 +27,7 @@ use v2xpnp_nodes::agent::AgentNodeParams;
 use v2xpnp_nodes::agent::{CloudQos, PoseSource, StaticPose};
 use v2xpnp_nodes::clock::ManualClock;
 use v2xpnp_nodes::fusion::FusionNode;
-use v2xpnp_nodes::fusion::FusionNodeParams;
+use v2xpnp_nodes::fusion::{multi_step_slots, FusionNodeParams};
 use v2xpnp_nodes::transport::inproc::InprocTransport;
 use v2xpnp_nodes::transport::{Transport, TransportExt, TypedPublisher, TypedSubscriber};
 use v2xpnp_ros::Qos;
@@ -186,6 +186,17 @@ struct World<'r> {
 
 impl<'r> World<'r> {
     fn new(rt: &'r Runtime, agents: &[Agent], ego: &Agent, fusion: FusionNodeParams) -> Self {
+        Self::with_agent_params(rt, agents, ego, fusion, agent_params)
+    }
+
+    /// As [`World::new`], each agent node with `params(agent)`.
+    fn with_agent_params(
+        rt: &'r Runtime,
+        agents: &[Agent],
+        ego: &Agent,
+        fusion: FusionNodeParams,
+        params: impl Fn(&Agent) -> AgentNodeParams,
+    ) -> Self {
         let bus = InprocTransport::new();
         let clock = ManualClock::new();
         let tf = bus
@@ -215,7 +226,7 @@ impl<'r> World<'r> {
             .map(|a| {
                 AgentNode::new(
                     &format!("/{}/agent_node", a.id),
-                    agent_params(a),
+                    params(a),
                     rt,
                     &bus,
                     Box::new(clock.clone()),
@@ -486,12 +497,14 @@ fn a_peer_beyond_the_range_and_a_stale_or_corrupt_one_are_dropped() {
     stale.agent_id = "rsu2".into();
     stale.agent_index = -2;
     stale.header.stamp = Time::from_nanos(T0 + 2 * STEP - 800_000_000);
+    stale.frame_stamps = vec![stale.header.stamp.clone()];
     tap.publish(&stale).unwrap();
     // A fourth whose payload is cut short: decode fails.
     let mut corrupt = rsu_feature.clone();
     corrupt.agent_id = "rsu3".into();
     corrupt.agent_index = -3;
     corrupt.header.stamp = Time::from_nanos(T0 + 2 * STEP);
+    corrupt.frame_stamps = vec![corrupt.header.stamp.clone()];
     corrupt.payload.truncate(corrupt.payload.len() / 2);
     tap.publish(&corrupt).unwrap();
     // And one from another encoder.
@@ -499,6 +512,7 @@ fn a_peer_beyond_the_range_and_a_stale_or_corrupt_one_are_dropped() {
     other.agent_id = "rsu4".into();
     other.agent_index = -4;
     other.header.stamp = Time::from_nanos(T0 + 2 * STEP);
+    other.frame_stamps = vec![other.header.stamp.clone()];
     other.model_id = "paper-0123456789abcdef".into();
     tap.publish(&other).unwrap();
 
@@ -525,6 +539,7 @@ fn a_peer_beyond_the_range_and_a_stale_or_corrupt_one_are_dropped() {
     future.agent_id = "rsu5".into();
     future.agent_index = -5;
     future.header.stamp = Time::from_nanos(T0 + 3 * STEP + 800_000_000);
+    future.frame_stamps = vec![future.header.stamp.clone()];
     tap.publish(&future).unwrap();
     assert_eq!(w.step(3), 0, "waiting for rsu3 and rsu4");
     assert_eq!(w.fusion.flush(), 1);
@@ -543,6 +558,7 @@ fn a_peer_beyond_the_range_and_a_stale_or_corrupt_one_are_dropped() {
         .find(|f| f.agent_id == "cav1")
         .unwrap();
     bad_ego.header.stamp = Time::from_nanos(T0 + 4 * STEP - 1);
+    bad_ego.frame_stamps = vec![bad_ego.header.stamp.clone()];
     bad_ego.raw_size += 1;
     tap.publish(&bad_ego).unwrap();
     assert_eq!(w.fusion.spin_once(Duration::ZERO).unwrap(), 0);
@@ -605,6 +621,126 @@ fn collaboration_modes_filter_peer_types() {
         w.fusion.last_report().unwrap().fused,
         ["cav1", "cav2", "rsu2"]
     );
+}
+
+#[test]
+fn multi_step_agents_send_every_frame_and_the_fusion_node_refuses_the_other_kind() {
+    let rt = runtime();
+    let agents = vc_agents();
+    let mut fusion = fusion_params(&agents[0], CollaborationMode::Vc);
+    fusion.communication = Communication::MultiStep;
+    // cav2 stays one-step: the multi-step fusion node drops it.
+    let mut w = World::with_agent_params(&rt, &agents, &agents[0], fusion, |a| AgentNodeParams {
+        communication: if a.id == "cav2" {
+            Communication::OneStep
+        } else {
+            Communication::MultiStep
+        },
+        ..agent_params(a)
+    });
+    for k in 0..4 {
+        assert_eq!(w.step(k), 1, "step {k}: one fusion output");
+        let r = w.fusion.last_report().unwrap();
+        assert_eq!(r.fused, ["rsu1"], "step {k}");
+        assert_eq!(r.dropped, [("cav2".to_string(), "communication")]);
+    }
+    assert_eq!(w.fusion.drops().count("communication"), 4);
+    assert_eq!(
+        w.fusion.drops().counts().len(),
+        1,
+        "{}",
+        w.fusion.drops().summary()
+    );
+    let features = World::all(&mut w.features);
+    let (c, h, wd) = rt.link_shape();
+    let cav1: Vec<&BevFeature> = features.iter().filter(|f| f.agent_id == "cav1").collect();
+    // history_frames 3: the frames it has of its last three steps, oldest first.
+    assert_eq!(
+        cav1.iter().map(|f| f.frames).collect::<Vec<_>>(),
+        [1, 2, 3, 3]
+    );
+    for (k, f) in cav1.iter().enumerate() {
+        let k = k as i64;
+        assert_eq!(f.communication, BevFeature::COMMUNICATION_MULTI_STEP);
+        assert_eq!(f.history_frames, 3);
+        let first = (k - 2).max(0);
+        let stamps: Vec<i64> = f.frame_stamps.iter().map(|s| s.as_nanos()).collect();
+        assert_eq!(
+            stamps,
+            (first..=k).map(|j| T0 + j * STEP).collect::<Vec<_>>()
+        );
+        // Each frame's model frame: cav1 moves 0.4 m per 0.1 s cloud (2 m a step).
+        for (j, p) in (first..=k).zip(&f.frame_poses) {
+            assert!((p.position.x - 2.0 * j as f64).abs() < 1e-9, "{p:?}");
+            assert!((p.position.z - 1.9).abs() < 1e-9);
+        }
+        assert_eq!(f.frame_poses.last(), Some(&f.pose));
+        let map = feature::decode(f).unwrap();
+        assert_eq!(map.values.len() as i64, i64::from(f.frames) * c * h * wd);
+    }
+    // The frames are each one's own map: the newest frame's map of step 1 is the
+    // oldest but one of step 2's (the same frame, the same bytes after f16).
+    let map_of = |f: &BevFeature, i: usize| {
+        let n = (c * h * wd) as usize;
+        feature::decode(f).unwrap().values[i * n..(i + 1) * n].to_vec()
+    };
+    assert_eq!(map_of(cav1[1], 1), map_of(cav1[2], 1));
+    assert_ne!(map_of(cav1[2], 1), map_of(cav1[2], 2));
+    for f in features.iter().filter(|f| f.agent_id == "cav2") {
+        assert_eq!(f.communication, BevFeature::COMMUNICATION_ONE_STEP);
+        assert_eq!(f.frames, 1);
+    }
+
+    // A one-step fusion node skips every step of a multi-step ego.
+    let mut w = World::with_agent_params(
+        &rt,
+        &agents,
+        &agents[0],
+        fusion_params(&agents[0], CollaborationMode::Vc),
+        |a| AgentNodeParams {
+            communication: Communication::MultiStep,
+            ..agent_params(a)
+        },
+    );
+    for k in 0..2 {
+        assert_eq!(w.step(k), 0, "step {k}: nothing fused");
+    }
+    assert_eq!(w.fusion.flush(), 0, "the last step too");
+    assert_eq!(w.fusion.drops().count("communication"), 2);
+    assert!(World::all(&mut w.objects).is_empty());
+}
+
+#[test]
+fn multi_step_frames_go_into_the_history_slots_by_age() {
+    const P: i64 = 500_000_000;
+    let t = T0 + 10 * P;
+    // The model's T = 5 slots, 0.5 s apart: slot 4 is the newest frame.
+    assert_eq!(
+        multi_step_slots(&[t - 2 * P, t - P, t], 5, P),
+        Ok(vec![2, 3, 4])
+    );
+    assert_eq!(
+        multi_step_slots(&[t - 4 * P, t], 5, P),
+        Ok(vec![0, 4]),
+        "a gap"
+    );
+    assert_eq!(multi_step_slots(&[t], 5, P), Ok(vec![4]));
+    // Up to a quarter period of jitter is the same step.
+    assert_eq!(
+        multi_step_slots(&[t - 2 * P + P / 4, t - P - P / 4, t], 5, P),
+        Ok(vec![2, 3, 4])
+    );
+    for (stamps, why) in [
+        (vec![t - 5 * P, t], "older than the T steps"),
+        (vec![t - P / 2, t], "half-way between two steps"),
+        (vec![t - P / 5, t], "in the newest frame's step"),
+    ] {
+        assert!(
+            multi_step_slots(&stamps, 5, P).is_err(),
+            "{why}: {stamps:?}"
+        );
+    }
+    assert!(multi_step_slots(&[], 5, P).is_err());
 }
 
 #[test]

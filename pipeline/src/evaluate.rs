@@ -272,6 +272,7 @@ pub fn feature_message_bytes(feature: &tch::Tensor, frames: u32) -> Result<usize
     };
     let mut msg = v2xpnp_msgs::v2xpnp_msgs::BevFeature {
         frame_stamps: vec![Default::default(); frames as usize],
+        frame_poses: vec![Default::default(); frames as usize],
         ..Default::default()
     };
     encode(&mut msg, shape, &values, Dtype::F16, Codec::Lz4)?;
@@ -500,6 +501,32 @@ fn run_method(
         });
     }
     Ok(out)
+}
+
+/// The steps `method` gives on `bag` in `mode` with the runtime `rt`, each with its
+/// detections in `map`: what [`evaluate`] scores (the node tests compare the fusion
+/// node's outputs with them).
+///
+/// # Errors
+///
+/// A bag that cannot be read, a mode without an ego, the model failing.
+pub fn method_steps(
+    rt: &Runtime,
+    bag: &ScenarioBag,
+    mode: CollaborationMode,
+    method: Method,
+) -> Result<Vec<ScoredStep>> {
+    let map = bag.map.as_ref().map(map_polylines);
+    let mut cache = FrameCache::new(rt, bag);
+    let mut link = LinkBytes::default();
+    run_method(
+        method,
+        &mut cache,
+        mode,
+        map.as_deref(),
+        &ProgressBar::hidden(),
+        &mut link,
+    )
 }
 
 /// Evaluates every method on every bag and mode.
