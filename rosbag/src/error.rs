@@ -49,6 +49,20 @@ pub enum BagError {
         /// What is missing, e.g. "no footer and end magic".
         what: String,
     },
+    /// A record's length-prefixed field declares more bytes than the record holds
+    /// (checked before the `mcap` crate parses it, which would reserve that much).
+    #[error(
+        "{}: record at byte {offset} (opcode 0x{opcode:02x}) has a field longer than the record: a corrupt or hostile file",
+        path.display()
+    )]
+    BadRecordLength {
+        /// The file.
+        path: PathBuf,
+        /// Offset of the record (for a record inside an uncompressed chunk, the chunk's).
+        offset: usize,
+        /// The record's opcode.
+        opcode: u8,
+    },
     /// The `mcap` crate rejected a record (bad CRC, bad index, bad compression...).
     #[error("{}: {what}: {source}", path.display())]
     Mcap {

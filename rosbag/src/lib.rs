@@ -45,6 +45,7 @@
 //! (`scripts/check_forbidden_deps.sh`).
 
 mod error;
+mod guard;
 mod metadata_yaml;
 mod reader;
 mod writer;

@@ -696,7 +696,19 @@ fn read_metadata_yaml(dir: &Path) -> Result<(FolderInfo, Vec<PathBuf>)> {
 
 /// The record at `pos`: opcode, body and the offset after it; `None` if it runs past
 /// the end of `map`.
-fn record_at(map: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
+/// `mcap::parse_record` after [`crate::guard::record_fits`] (a record whose fields
+/// claim more than it holds is refused as too large instead of reserved for).
+fn parse_record(opcode: u8, body: &[u8]) -> std::result::Result<Record<'_>, mcap::McapError> {
+    if !crate::guard::record_fits(opcode, body) {
+        return Err(mcap::McapError::RecordTooLarge {
+            opcode,
+            len: body.len() as u64,
+        });
+    }
+    mcap::parse_record(opcode, body)
+}
+
+pub(crate) fn record_at(map: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
     let opcode = *map.get(pos)?;
     let len = u64::from_le_bytes(map.get(pos + 1..pos + 9)?.try_into().ok()?);
     let start = pos + 9;
@@ -771,7 +783,14 @@ impl McapFile {
         }
         let (opcode, body, _) =
             record_at(&map, magic.len()).ok_or_else(|| truncated("no complete header record"))?;
-        let header = match (opcode, mcap::parse_record(opcode, body)) {
+        if let Some((offset, opcode)) = crate::guard::first_bad_record(&map, magic.len()) {
+            return Err(BagError::BadRecordLength {
+                path,
+                offset,
+                opcode,
+            });
+        }
+        let header = match (opcode, parse_record(opcode, body)) {
             (op::HEADER, Ok(Record::Header(h))) => h,
             (_, Err(source)) => {
                 return Err(BagError::Mcap {
@@ -930,13 +949,12 @@ impl McapFile {
             let (opcode, body, next) = record_at(&self.map, pos).ok_or_else(|| truncated(pos))?;
             match opcode {
                 op::SCHEMA | op::CHANNEL => {
-                    let record =
-                        mcap::parse_record(opcode, body).map_err(mcap_err("parse a record"))?;
+                    let record = parse_record(opcode, body).map_err(mcap_err("parse a record"))?;
                     register(&record, &mut schemas, &mut raw_channels);
                 }
                 op::MESSAGE => {
                     if let Record::Message { header, .. } =
-                        mcap::parse_record(opcode, body).map_err(mcap_err("parse a message"))?
+                        parse_record(opcode, body).map_err(mcap_err("parse a message"))?
                     {
                         stats
                             .entry(header.channel_id)
@@ -954,7 +972,7 @@ impl McapFile {
                 }
                 op::CHUNK => {
                     let Record::Chunk { header, data } =
-                        mcap::parse_record(opcode, body).map_err(mcap_err("parse a chunk"))?
+                        parse_record(opcode, body).map_err(mcap_err("parse a chunk"))?
                     else {
                         // parse_record gives a chunk for op::CHUNK; anything else is a bug.
                         return Err(mcap_err("parse a chunk")(mcap::McapError::BadIndex));
@@ -986,8 +1004,8 @@ impl McapFile {
                     });
                 }
                 op::METADATA => {
-                    if let Record::Metadata(m) = mcap::parse_record(opcode, body)
-                        .map_err(mcap_err("parse a metadata record"))?
+                    if let Record::Metadata(m) =
+                        parse_record(opcode, body).map_err(mcap_err("parse a metadata record"))?
                     {
                         metadata.push(MetadataRecord {
                             name: m.name,
@@ -1202,7 +1220,7 @@ impl McapFile {
         };
         let pos = usize::try_from(offset).map_err(|_| bad())?;
         let (opcode, body, _) = record_at(&self.map, pos).ok_or_else(bad)?;
-        match mcap::parse_record(opcode, body).map_err(self.mcap_error("read a message index"))? {
+        match parse_record(opcode, body).map_err(self.mcap_error("read a message index"))? {
             Record::MessageIndex(index) if opcode == op::MESSAGE_INDEX => Ok(index),
             _ => Err(bad()),
         }
@@ -1218,7 +1236,7 @@ impl McapFile {
             return Err(bad());
         }
         let Record::Chunk { header, data } =
-            mcap::parse_record(opcode, body).map_err(self.mcap_error("parse a chunk"))?
+            parse_record(opcode, body).map_err(self.mcap_error("parse a chunk"))?
         else {
             return Err(bad());
         };
@@ -1242,7 +1260,7 @@ impl McapFile {
         };
         let pos = usize::try_from(block.offset).map_err(|_| bad())?;
         let (opcode, body, _) = record_at(&self.map, pos).ok_or_else(bad)?;
-        let record = mcap::parse_record(opcode, body).map_err(self.mcap_error("parse a chunk"))?;
+        let record = parse_record(opcode, body).map_err(self.mcap_error("parse a chunk"))?;
         let mut out = Vec::new();
         match (block.kind, record) {
             (BlockKind::Message, Record::Message { header, data }) => out.push(LoadedMessage {
