@@ -148,6 +148,24 @@ fn the_release_archive_installs_and_launches_the_sample_bag() {
         assert!(share.join(rel).is_file(), "share/v2xpnp/{rel} is missing");
     }
     assert!(prefix.join("lib").is_dir(), "no lib/");
+    // The prepared GPU check (tests/tests/gpu_check.rs runs it) ships as it is.
+    assert_eq!(
+        std::fs::read(prefix.join("bin/gpu_check.sh")).unwrap(),
+        std::fs::read(repo().join("scripts/release/gpu_check.sh")).unwrap(),
+        "bin/gpu_check.sh"
+    );
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        let mode = std::fs::metadata(prefix.join("bin/gpu_check.sh"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(
+            mode & 0o111,
+            0o111,
+            "bin/gpu_check.sh is executable: {mode:o}"
+        );
+    }
     assert!(
         std::fs::read_dir(prefix.join("lib"))
             .unwrap()
