@@ -415,12 +415,31 @@ pub fn seeds(root: &Path) -> Result<Seeds, Box<dyn std::error::Error>> {
         let values: Vec<f32> = (0..shape.len())
             .map(|i| (i % 13) as f32 * 0.25 - 1.0)
             .collect();
+        // As validate wants them: stamps increasing up to the header's, unit
+        // quaternions, the last frame pose the feature's pose.
+        let mut pose = v2xpnp_msgs::geometry_msgs::Pose::default();
+        pose.orientation.w = 1.0;
+        let stamps: Vec<v2xpnp_msgs::builtin_interfaces::Time> = (0..frames)
+            .map(|k| {
+                v2xpnp_msgs::builtin_interfaces::Time::from_nanos(
+                    1_000 + i64::from(k) * 100_000_000,
+                )
+            })
+            .collect();
         let mut msg = BevFeature {
-            frame_stamps: vec![Default::default(); frames as usize],
-            frame_poses: vec![Default::default(); frames as usize],
+            frame_stamps: stamps.clone(),
+            frame_poses: vec![pose.clone(); frames as usize],
+            pose,
             history_frames: 5,
+            communication: if frames > 1 { 1 } else { 0 },
+            x_min_m: 0.0,
+            x_max_m: 2.0,
+            y_min_m: 0.0,
+            y_max_m: 2.4,
+            resolution_m: 0.4,
             ..BevFeature::default()
         };
+        msg.header.stamp = stamps[stamps.len() - 1].clone();
         feature::encode(&mut msg, shape, &values, dtype, codec)?;
         let data = cdr::encode(&msg)?;
         let mut seed = vec![4u8];

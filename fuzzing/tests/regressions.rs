@@ -70,3 +70,19 @@ fn every_cdr_type_has_a_seed() {
         assert!(picked.contains(&i), "no seed of {ty}");
     }
 }
+
+#[test]
+fn feature_seeds_decode() {
+    // The seeds must reach the payload decoder, not stop at validation.
+    let seeds = v2xpnp_fuzzing::seeds(root()).unwrap();
+    let mut n = 0;
+    for (_, s) in seeds
+        .iter()
+        .filter(|(t, s)| *t == "cdr_messages" && s[0] == 4)
+    {
+        let msg: v2xpnp_msgs::v2xpnp_msgs::BevFeature = v2xpnp_msgs::cdr::decode(&s[1..]).unwrap();
+        v2xpnp_msgs::feature::decode(&msg).unwrap();
+        n += 1;
+    }
+    assert_eq!(n, 3);
+}
