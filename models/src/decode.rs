@@ -150,8 +150,12 @@ mod tests {
     use crate::box_coder::encode_box;
     use crate::config::ModelConfig;
 
+    /// The small test network, raw sigmoid scores (lite.yaml's shipped calibration
+    /// has its own test below).
     fn small_cfg() -> ModelConfig {
-        ModelConfig::test_small()
+        let mut cfg = ModelConfig::test_small();
+        cfg.post.score_calibration = None;
+        cfg
     }
 
     /// Outputs with all scores at logit -10 except the given anchors.
