@@ -24,6 +24,7 @@ pub mod network;
 pub mod nms;
 pub mod pillar;
 pub mod runtime;
+pub mod synthetic;
 pub mod targets;
 pub mod temporal;
 pub mod voxel;

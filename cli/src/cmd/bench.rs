@@ -200,47 +200,17 @@ fn measure_step(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<V
         .map(|t| t.numel() as i64)
         .sum();
     let points = args.points;
-    // A LiDAR-like cloud: points on rings around the sensor, within the grid.
-    let mut s: u64 = 1;
-    let mut rnd = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let xyz: Vec<[f32; 3]> = (0..points)
-        .map(|_| {
-            let r = 2.0 + 70.0 * rnd() * rnd();
-            let a = rnd() * std::f32::consts::TAU;
-            [r * a.cos(), r * a.sin(), -1.8 + 2.0 * rnd() * rnd()]
-        })
-        .collect();
-    let intensity: Vec<f32> = (0..points).map(|_| rnd()).collect();
+    let (xyz, intensity) = v2xpnp_models::synthetic::lidar_like_cloud(points);
     let t = cfg.temporal.history_frames;
     let history: Vec<Tensor> = (0..t)
         .map(|_| net.agent.encode_sweep(&xyz, &intensity, false))
         .collect::<Result<_, _>>()?;
-    let poses: Vec<(f64, f64, f64)> = (0..t)
-        .map(|k| {
-            if k + 1 == t {
-                (0.0, 0.0, 0.0)
-            } else {
-                (-((t - 1 - k) as f64) * 4.0, 0.0, 0.01)
-            }
-        })
-        .collect();
-    let ages = Tensor::from_slice(&(0..t).map(|k| (t - 1 - k) as f32 * 0.5).collect::<Vec<_>>())
+    let (poses, ages) = v2xpnp_models::synthetic::history_poses_and_ages(t);
+    let ages = Tensor::from_slice(&ages)
         .view([1, t as i64])
         .to_device(device);
     let frame_mask = mask_tensor(&[vec![true; t]], device)?;
-    // A crossroads-like map: 8 lanes each way in x and y, 1 m spacing.
-    let mut polylines: Vec<MapPolyline> = Vec::new();
-    for k in -4..4 {
-        let off = k as f64 * 3.5 + 1.75;
-        let lane = if k == -4 || k == 3 { 5 } else { 1 };
-        polylines.push((lane, (0..160).map(|i| [-80.0 + i as f64, off]).collect()));
-        polylines.push((lane, (0..160).map(|i| [off, -80.0 + i as f64]).collect()));
-    }
+    let polylines: Vec<MapPolyline> = v2xpnp_models::synthetic::crossroads_map();
     let n = 4;
     let mut times: [Vec<f64>; 5] = Default::default();
     for it in 0..args.warmup + args.iterations {
