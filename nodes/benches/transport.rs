@@ -22,10 +22,8 @@
 
 use std::time::{Duration, Instant};
 
-use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::cdr;
 use v2xpnp_msgs::sensor_msgs::PointCloud2;
-use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_nodes::netns;
 use v2xpnp_nodes::transport::dds::{DdsConfig, DdsTransport};
 use v2xpnp_nodes::transport::iceoryx::{IceoryxConfig, IceoryxTransport};
@@ -34,28 +32,11 @@ use v2xpnp_ros::Qos;
 
 const MEASUREMENTS: [&str; 3] = ["iceoryx2", "dds", "dds_burst"];
 
-/// A cloud whose CDR encoding is about `len` bytes, with a pattern depending on
-/// `seed` (as the transport suite's).
-fn cloud(len: usize, seed: u32) -> PointCloud2 {
-    PointCloud2 {
-        header: Header {
-            stamp: Time {
-                sec: seed as i32,
-                nanosec: 7,
-            },
-            frame_id: format!("cav{seed}/lidar"),
-        },
-        height: 1,
-        width: (len / 16) as u32,
-        point_step: 16,
-        row_step: len as u32,
-        data: (0..len)
-            .map(|i| (i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) as u8)
-            .collect(),
-        is_dense: true,
-        ..PointCloud2::default()
-    }
-}
+// The conformance suite's synthetic cloud, so the bench moves the same bytes.
+#[path = "../tests/transport_suite/mod.rs"]
+#[allow(unused_imports)]
+mod transport_suite;
+use transport_suite::cloud;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
