@@ -175,8 +175,10 @@ struct Received {
 
 /// One agent's decoded feature, as the fusion of `communication` takes it.
 #[derive(Debug)]
-enum LinkInput {
+pub enum LinkInput {
+    /// One map (one-step communication).
     OneStep(AgentFeature),
+    /// The sender's frames in the model's history slots (multi-step).
     MultiStep(AgentFrames),
 }
 
@@ -641,57 +643,8 @@ impl<'r> FusionNode<'r> {
         true
     }
 
-    /// Decodes `msg` into what the fusion of this node's `communication` takes (the
-    /// caller checked that `msg` is of that communication).
     fn decode_link(&self, msg: &BevFeature) -> std::result::Result<LinkInput, String> {
-        let map = feature::decode(msg).map_err(|e| e.to_string())?;
-        let (c, h, w) = self.runtime.link_shape();
-        let got = (
-            i64::from(map.shape.channels),
-            i64::from(map.shape.height),
-            i64::from(map.shape.width),
-        );
-        if got != (c, h, w) {
-            return Err(format!(
-                "maps of {} x {} x {}, the link carries {c} x {h} x {w}",
-                got.0, got.1, got.2
-            ));
-        }
-        let frames = i64::from(map.shape.frames);
-        let values = Tensor::f_from_slice(&map.values)
-            .and_then(|t| t.f_view([frames, c, h, w]))
-            .map_err(|e| e.to_string())?;
-        match self.p.communication {
-            Communication::OneStep => Ok(LinkInput::OneStep(AgentFeature {
-                agent_type: msg.agent_type,
-                pose: Pose2::of_pose(&msg.pose),
-                feature: values.f_squeeze_dim(0).map_err(|e| e.to_string())?,
-            })),
-            Communication::MultiStep => {
-                let cfg = &self.runtime.cfg().temporal;
-                let slots = multi_step_slots(
-                    &msg.frame_stamps
-                        .iter()
-                        .map(|s| s.as_nanos())
-                        .collect::<Vec<_>>(),
-                    cfg.history_frames,
-                    (cfg.frame_period_secs * 1e9).round() as i64,
-                )?;
-                let mut frames: Vec<Option<SentFrame>> =
-                    (0..cfg.history_frames).map(|_| None).collect();
-                for (i, slot) in slots.into_iter().enumerate() {
-                    frames[slot] = Some(SentFrame {
-                        stamp_ns: msg.frame_stamps[i].as_nanos(),
-                        pose: Pose2::of_pose(&msg.frame_poses[i]),
-                        feature: values.f_get(i as i64).map_err(|e| e.to_string())?,
-                    });
-                }
-                Ok(LinkInput::MultiStep(AgentFrames {
-                    agent_type: msg.agent_type,
-                    frames,
-                }))
-            }
-        }
+        decode_link(self.runtime, self.p.communication, msg)
     }
 
     fn fuse_pending(&mut self) {
@@ -1149,5 +1102,67 @@ impl FusionNodeParams {
             || format!("`step_budget_ms` must be > 0, got {}", self.step_budget_ms),
         )?;
         check_transport(node, self.transport)
+    }
+}
+
+/// Decodes `msg` into what the fusion of `communication` takes through `runtime`'s
+/// link (the caller checked that `msg` is of that communication): the fusion node's
+/// decoder, also the demo's for recorded features.
+///
+/// # Errors
+///
+/// The reason, when the payload does not decode or has another shape than the link.
+pub fn decode_link(
+    runtime: &Runtime,
+    communication: Communication,
+    msg: &BevFeature,
+) -> std::result::Result<LinkInput, String> {
+    let map = feature::decode(msg).map_err(|e| e.to_string())?;
+    let (c, h, w) = runtime.link_shape();
+    let got = (
+        i64::from(map.shape.channels),
+        i64::from(map.shape.height),
+        i64::from(map.shape.width),
+    );
+    if got != (c, h, w) {
+        return Err(format!(
+            "maps of {} x {} x {}, the link carries {c} x {h} x {w}",
+            got.0, got.1, got.2
+        ));
+    }
+    let frames = i64::from(map.shape.frames);
+    let values = Tensor::f_from_slice(&map.values)
+        .and_then(|t| t.f_view([frames, c, h, w]))
+        .map_err(|e| e.to_string())?;
+    match communication {
+        Communication::OneStep => Ok(LinkInput::OneStep(AgentFeature {
+            agent_type: msg.agent_type,
+            pose: Pose2::of_pose(&msg.pose),
+            feature: values.f_squeeze_dim(0).map_err(|e| e.to_string())?,
+        })),
+        Communication::MultiStep => {
+            let cfg = &runtime.cfg().temporal;
+            let slots = multi_step_slots(
+                &msg.frame_stamps
+                    .iter()
+                    .map(|s| s.as_nanos())
+                    .collect::<Vec<_>>(),
+                cfg.history_frames,
+                (cfg.frame_period_secs * 1e9).round() as i64,
+            )?;
+            let mut frames: Vec<Option<SentFrame>> =
+                (0..cfg.history_frames).map(|_| None).collect();
+            for (i, slot) in slots.into_iter().enumerate() {
+                frames[slot] = Some(SentFrame {
+                    stamp_ns: msg.frame_stamps[i].as_nanos(),
+                    pose: Pose2::of_pose(&msg.frame_poses[i]),
+                    feature: values.f_get(i as i64).map_err(|e| e.to_string())?,
+                });
+            }
+            Ok(LinkInput::MultiStep(AgentFrames {
+                agent_type: msg.agent_type,
+                frames,
+            }))
+        }
     }
 }

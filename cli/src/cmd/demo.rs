@@ -24,16 +24,16 @@ use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context as _};
 use clap::Args;
-use tch::Tensor;
 use v2xpnp_data::{SampleConfig, ScenarioBag};
 use v2xpnp_eval::{MethodInfo, Report};
 use v2xpnp_models::config::ModelConfig;
 use v2xpnp_models::network::FusionMode;
-use v2xpnp_models::runtime::{AgentFeature, Detection, Runtime};
+use v2xpnp_models::runtime::{Detection, Runtime};
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
-use v2xpnp_msgs::feature;
+use v2xpnp_msgs::feature::Communication;
 use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 use v2xpnp_nodes::convert::detections_of;
+use v2xpnp_nodes::fusion::{decode_link, LinkInput};
 use v2xpnp_pipeline::scene::map_polylines;
 use v2xpnp_pipeline::scoring::{score_steps, ScoredStep};
 use v2xpnp_ros::topics;
@@ -138,7 +138,6 @@ pub fn recorded_no_fusion_steps(
         }
     }
     let map = bag.map.as_ref().map(map_polylines);
-    let (c, h, w) = runtime.link_shape();
     let mut out = Vec::with_capacity(steps.len());
     for s in steps {
         let Some(msg) = by_stamp.get(&s.stamp_ns) else {
@@ -148,27 +147,14 @@ pub fn recorded_no_fusion_steps(
                 s.stamp_ns
             );
         };
-        let decoded = feature::decode(msg).with_context(|| {
-            format!(
-                "{}: {ego}'s feature at {} ns",
+        let own = match decode_link(runtime, Communication::OneStep, msg) {
+            Ok(LinkInput::OneStep(f)) => f,
+            Ok(LinkInput::MultiStep(_)) => bail!("{}: decoded as multi-step", recorded.display()),
+            Err(e) => bail!(
+                "{}: {ego}'s feature at {} ns: {e}",
                 recorded.display(),
                 s.stamp_ns
-            )
-        })?;
-        let tensor = Tensor::f_from_slice(&decoded.values)
-            .and_then(|t| t.f_view([c, h, w]))
-            .with_context(|| {
-                format!(
-                    "{}: {ego}'s feature at {} ns has shape {:?}, the link carries [{c}, {h}, {w}]",
-                    recorded.display(),
-                    s.stamp_ns,
-                    decoded.shape
-                )
-            })?;
-        let own = AgentFeature {
-            agent_type: msg.agent_type,
-            pose: Pose2::of_pose(&msg.pose),
-            feature: tensor,
+            ),
         };
         out.push(ScoredStep {
             stamp_ns: s.stamp_ns,
