@@ -83,25 +83,7 @@ pub fn cdr_messages(data: &[u8]) {
     let Some((&which, bytes)) = data.split_first() else {
         return;
     };
-    match usize::from(which) % CDR_TYPES.len() {
-        0 => {
-            if let Some(cloud) = round_trip::<PointCloud2>(bytes) {
-                check_cloud(&cloud);
-            }
-        }
-        1 => drop(round_trip::<Odometry>(bytes)),
-        2 => drop(round_trip::<TFMessage>(bytes)),
-        3 => drop(round_trip::<Clock>(bytes)),
-        4 => {
-            if let Some(f) = round_trip::<BevFeature>(bytes) {
-                check_feature(&f);
-            }
-        }
-        5 => drop(round_trip::<AgentState>(bytes)),
-        6 => drop(round_trip::<VectorMap>(bytes)),
-        7 => drop(round_trip::<GroundTruth>(bytes)),
-        _ => drop(round_trip::<PredictedObjects>(bytes)),
-    }
+    decode_known(CDR_TYPES[usize::from(which) % CDR_TYPES.len()], bytes);
 }
 
 /// The agent node's point reader on a cloud, with each reader option.
@@ -304,9 +286,11 @@ pub fn mcap_reader(data: &[u8]) {
     }
 }
 
+/// Decodes `data` as `type_name` where it is one of [`CDR_TYPES`] (with the round
+/// trip, clouds through the point reader, features through the payload decoder);
+/// other types are skipped.
 fn decode_known(type_name: &str, data: &[u8]) {
-    let normalized = type_name.replace("/msg/", "/");
-    match normalized.as_str() {
+    match type_name.replace("/msg/", "/").as_str() {
         "sensor_msgs/PointCloud2" => {
             if let Some(c) = round_trip::<PointCloud2>(data) {
                 check_cloud(&c);
@@ -314,12 +298,16 @@ fn decode_known(type_name: &str, data: &[u8]) {
         }
         "nav_msgs/Odometry" => drop(round_trip::<Odometry>(data)),
         "tf2_msgs/TFMessage" => drop(round_trip::<TFMessage>(data)),
+        "rosgraph_msgs/Clock" => drop(round_trip::<Clock>(data)),
         "v2xpnp_msgs/BevFeature" => {
             if let Some(f) = round_trip::<BevFeature>(data) {
                 check_feature(&f);
             }
         }
+        "v2xpnp_msgs/AgentState" => drop(round_trip::<AgentState>(data)),
         "v2xpnp_msgs/VectorMap" => drop(round_trip::<VectorMap>(data)),
+        "v2xpnp_msgs/GroundTruth" => drop(round_trip::<GroundTruth>(data)),
+        "autoware_perception_msgs/PredictedObjects" => drop(round_trip::<PredictedObjects>(data)),
         _ => {}
     }
 }
