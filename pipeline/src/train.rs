@@ -996,6 +996,15 @@ struct FuseStage {
     multi_step_fraction: f64,
 }
 
+/// What both fusion stages (3 and 4) train on.
+struct FuseData<'a> {
+    metas: &'a Metas,
+    steps: &'a [(usize, u64)],
+    poses: &'a Arc<HashMap<SweepKey, Pose2>>,
+    cache: &'a FeatureCache,
+    loss: &'a Loss,
+}
+
 /// Saves the training position (and the F-Cooper store's own checkpoint in stage 4).
 fn trainer_checkpoint(
     opts: &TrainOptions,
@@ -1028,25 +1037,21 @@ pub fn pred_ramp(scale: f64, ramp: f64, it: usize, iters: usize) -> f64 {
 /// The loop of a stage on cached features: scenes from a loader thread, Adam with a
 /// cosine schedule, one metrics line per iteration, `checkpoint(iterations done)`
 /// every `checkpoint_every` iterations.
-#[allow(clippy::too_many_arguments)]
 fn run_fuse_stage(
     trainer: &mut Trainer<'_>,
     net: &V2xpnp,
     vs: &nn::VarStore,
     stage: &FuseStage,
-    metas: &Metas,
-    steps: &[(usize, u64)],
-    poses: &Arc<HashMap<SweepKey, Pose2>>,
-    cache: &FeatureCache,
-    loss: &Loss,
+    data: &FuseData<'_>,
     checkpoint: impl Fn(usize) -> Result<()>,
 ) -> Result<()> {
     let opts = trainer.opts;
+    let (cache, loss) = (data.cache, data.loss);
     let rx = spawn_fuse_loader(
-        metas.clone(),
+        data.metas.clone(),
         opts.model.clone(),
-        steps.to_vec(),
-        poses.clone(),
+        data.steps.to_vec(),
+        data.poses.clone(),
         stage.iters,
         stage.start,
         stage.seed,
@@ -1283,6 +1288,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         steps.len()
     );
 
+    let data = FuseData {
+        metas: &metas,
+        steps: &steps,
+        poses: &poses,
+        cache: &cache,
+        loss: &loss,
+    };
     // Stage 3: temporal + fusion + prediction.
     if pos.stage == 3 {
         let stage = FuseStage {
@@ -1292,28 +1304,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             seed: opts.seed,
             multi_step_fraction: opts.multi_step_fraction,
         };
-        run_fuse_stage(
-            &mut trainer,
-            &net,
-            &vs,
-            &stage,
-            &metas,
-            &steps,
-            &poses,
-            &cache,
-            &loss,
-            |it| {
-                trainer_checkpoint(
-                    opts,
-                    &vs,
-                    None,
-                    Position {
-                        stage: 3,
-                        iteration: it,
-                    },
-                )
-            },
-        )?;
+        run_fuse_stage(&mut trainer, &net, &vs, &stage, &data, |it| {
+            trainer_checkpoint(
+                opts,
+                &vs,
+                None,
+                Position {
+                    stage: 3,
+                    iteration: it,
+                },
+            )
+        })?;
         if opts.recalibrate_bn > 0 {
             recalibrate_decompressor(
                 &net,
@@ -1364,28 +1365,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             seed: opts.seed + 1,
             multi_step_fraction: 0.0,
         };
-        run_fuse_stage(
-            &mut trainer,
-            &fnet,
-            &fvs,
-            &stage,
-            &metas,
-            &steps,
-            &poses,
-            &cache,
-            &loss,
-            |it| {
-                trainer_checkpoint(
-                    opts,
-                    &vs,
-                    Some(&fvs),
-                    Position {
-                        stage: 4,
-                        iteration: it,
-                    },
-                )
-            },
-        )?;
+        run_fuse_stage(&mut trainer, &fnet, &fvs, &stage, &data, |it| {
+            trainer_checkpoint(
+                opts,
+                &vs,
+                Some(&fvs),
+                Position {
+                    stage: 4,
+                    iteration: it,
+                },
+            )
+        })?;
         v2xpnp_models::weights::save(&fvs, &fpath)?;
         fcooper = Some(fpath);
     }

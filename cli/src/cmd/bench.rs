@@ -22,10 +22,10 @@ use std::time::Instant;
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Device};
 use v2xpnp_models::device::parse_device;
-use v2xpnp_models::map::{MapBatch, MapInput, MapPolyline};
-use v2xpnp_models::network::{mask_tensor, FusionInput, FusionMode, V2xpnp};
+use v2xpnp_models::network::{FusionMode, V2xpnp};
+use v2xpnp_models::synthetic::{measure_step, FUSED_AGENTS};
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::stream::{Density, StreamConfig};
 use v2xpnp_pipeline::train::{train, TrainOptions};
@@ -127,13 +127,6 @@ fn device_name(device: Device) -> String {
     }
 }
 
-/// Waits for the GPU's queued work, so that a stage's time is its own.
-fn sync(device: Device) {
-    if let Device::Cuda(i) = device {
-        tch::Cuda::synchronize(i as i64);
-    }
-}
-
 /// `--part step`; fp16 that libtorch refuses is `"not supported"`.
 fn step_part(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<Value> {
     let base = json!({
@@ -144,7 +137,7 @@ fn step_part(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<Valu
         "points": args.points,
         "threads": tch::get_num_threads(),
     });
-    let measured = catch_unwind(AssertUnwindSafe(|| measure_step(args, cfg, device)));
+    let measured = catch_unwind(AssertUnwindSafe(|| step_measurement(args, cfg, device)));
     let reason = match (measured, args.precision) {
         (Ok(Ok(v)), _) => return Ok(merge(base, v)),
         (Ok(Err(e)), Precision::Fp32) => return Err(e.context("fp32 step")),
@@ -184,9 +177,9 @@ fn first_lines(s: &str) -> String {
     s[..end].chars().take(400).collect()
 }
 
-/// The measurement of `models/benches/step.rs`, with warm-up steps and, on CUDA, a
-/// synchronisation after each stage.
-fn measure_step(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<Value> {
+/// The measurement of `models/benches/step.rs` ([`measure_step`]) with warm-up steps,
+/// as JSON.
+fn step_measurement(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<Value> {
     let _guard = tch::no_grad_guard();
     tch::manual_seed(0);
     let mut vs = nn::VarStore::new(device);
@@ -199,74 +192,16 @@ fn measure_step(args: &BenchArgs, cfg: &ModelConfig, device: Device) -> Result<V
         .iter()
         .map(|t| t.numel() as i64)
         .sum();
-    let points = args.points;
-    let (xyz, intensity) = v2xpnp_models::synthetic::lidar_like_cloud(points);
+    let steps = measure_step(&net, cfg, device, args.points, args.warmup, args.iterations)?;
     let t = cfg.temporal.history_frames;
-    let history: Vec<Tensor> = (0..t)
-        .map(|_| net.agent.encode_sweep(&xyz, &intensity, false))
-        .collect::<Result<_, _>>()?;
-    let (poses, ages) = v2xpnp_models::synthetic::history_poses_and_ages(t);
-    let ages = Tensor::from_slice(&ages)
-        .view([1, t as i64])
-        .to_device(device);
-    let frame_mask = mask_tensor(&[vec![true; t]], device)?;
-    let polylines: Vec<MapPolyline> = v2xpnp_models::synthetic::crossroads_map();
-    let n = 4;
-    let mut times: [Vec<f64>; 5] = Default::default();
-    for it in 0..args.warmup + args.iterations {
-        sync(device);
-        let t0 = Instant::now();
-        let newest = net.agent.encode_sweep(&xyz, &intensity, false)?;
-        sync(device);
-        let t1 = Instant::now();
-        let mut frames: Vec<Tensor> = history[1..].iter().map(|h| h.squeeze_dim(0)).collect();
-        frames.push(newest.squeeze_dim(0));
-        let aligned = net
-            .agent
-            .align_history(&Tensor::stack(&frames, 0), &poses)?
-            .unsqueeze(0);
-        let fused = net
-            .agent
-            .fuse_history(&aligned, &ages, &frame_mask, false)?;
-        let sent = net.agent.compress(&fused)?;
-        sync(device);
-        let t2 = Instant::now();
-        let map_input = MapInput::build(&polylines, (0.0, 0.0, 0.0), &cfg.grid, &cfg.map)?;
-        let map = MapBatch::from_inputs(&[&map_input])?.to_device(device)?;
-        let copies: Vec<Tensor> = (0..n).map(|_| sent.shallow_clone()).collect();
-        let input = FusionInput {
-            features: Tensor::stack(&copies, 1),
-            ego_from_agent: vec![(0..n)
-                .map(|i| {
-                    if i == 0 {
-                        (0.0, 0.0, 0.0)
-                    } else {
-                        (10.0 * i as f64, -5.0, 0.3 * i as f64)
-                    }
-                })
-                .collect()],
-            agent_types: Tensor::from_slice(&[0i64, 0, 1, 1])
-                .view([1, 4])
-                .to_device(device),
-            agent_mask: mask_tensor(&[vec![true; n]], device)?,
-            map: Some(&map),
-        };
-        let out = net.ego.forward_t(&input, false)?;
-        let check = out.cls.sum(Kind::Float).double_value(&[]);
-        let t3 = Instant::now();
-        if !check.is_finite() {
-            bail!("the classification scores are not finite ({check})");
-        }
-        if it < args.warmup {
-            continue;
-        }
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        times[0].push(ms(t0, t1));
-        times[1].push(ms(t1, t2));
-        times[2].push(ms(t0, t2));
-        times[3].push(ms(t2, t3));
-        times[4].push(ms(t0, t3));
-    }
+    let n = FUSED_AGENTS;
+    let mut times: [Vec<f64>; 5] = [
+        steps.iter().map(|s| s.encode_sweep).collect(),
+        steps.iter().map(|s| s.fuse_history_compress).collect(),
+        steps.iter().map(|s| s.agent_step()).collect(),
+        steps.iter().map(|s| s.fusion).collect(),
+        steps.iter().map(|s| s.total()).collect(),
+    ];
     let stats = |v: &mut Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
         json!({ "median": v[v.len() / 2], "max": v[v.len() - 1] })
