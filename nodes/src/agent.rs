@@ -1257,33 +1257,15 @@ mod tests {
 
     #[test]
     fn pose_parameters_read_validate_and_default() -> std::result::Result<(), ParamsError> {
-        let c = NodeConfig::from_args(
-            "agent_node",
-            "/rsu1",
-            [
-                "--ros-args",
-                "-p",
-                "agent_id:=rsu1",
-                "-p",
-                "agent_type:=rsu",
-                "-p",
-                "agent_index:=-1",
-                "-p",
-                "pose_source:=static",
-                "-p",
-                "static_pose.x:=12.5",
-                "-p",
-                "static_pose.y:=-3",
-                "-p",
-                "static_pose.yaw:=1.2",
-                "-p",
-                "points_qos:=best_effort",
-                "-p",
-                "intensity_max:=255.0",
-                "-p",
-                "base_frame:=base_link",
-            ],
-        )?;
+        let c = crate::node::tests::rsu1_agent(&[
+            "pose_source:=static",
+            "static_pose.x:=12.5",
+            "static_pose.y:=-3",
+            "static_pose.yaw:=1.2",
+            "points_qos:=best_effort",
+            "intensity_max:=255.0",
+            "base_frame:=base_link",
+        ]);
         let p = c.typed::<AgentNodeParams>()?.node;
         p.validate(&c.fqn())?;
         assert_eq!(p.pose_source, PoseSource::Static);

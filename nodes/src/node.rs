@@ -289,7 +289,7 @@ pub(crate) fn drain<T: v2xpnp_msgs::RosMessage>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use v2xpnp_ros::params::{NodeConfig, ParamsError};
     use v2xpnp_vocab::{AgentType, CollaborationMode};
 
@@ -304,23 +304,27 @@ mod tests {
         }
     }
 
+    /// rsu1's agent node (namespace `/rsu1`, id, type, index) with `params` as more
+    /// `-p name:=value` arguments.
+    pub(crate) fn rsu1_agent(params: &[&str]) -> NodeConfig {
+        let mut args = vec![
+            "--ros-args",
+            "-p",
+            "agent_id:=rsu1",
+            "-p",
+            "agent_type:=rsu",
+            "-p",
+            "agent_index:=-1",
+        ];
+        for p in params {
+            args.extend(["-p", p]);
+        }
+        cfg("agent_node", "/rsu1", &args)
+    }
+
     #[test]
     fn contract_defaults_and_validation() -> Result<(), ParamsError> {
-        let c = cfg(
-            "agent_node",
-            "/rsu1",
-            &[
-                "--ros-args",
-                "-p",
-                "agent_id:=rsu1",
-                "-p",
-                "agent_type:=rsu",
-                "-p",
-                "agent_index:=-1",
-                "-p",
-                "points_qos:=sensor_data",
-            ],
-        );
+        let c = rsu1_agent(&["points_qos:=sensor_data"]);
         let p = c.typed::<AgentNodeParams>()?.node;
         p.validate(&c.fqn())?;
         assert_eq!(p.points_qos, CloudQos::SensorData);

@@ -582,45 +582,26 @@ fn collaboration_modes_filter_peer_types() {
         rsu("rsu1", -1, 10.0, 10.0),
         rsu("rsu2", -2, -10.0, 10.0),
     ];
-    let mut w = World::new(
-        &rt,
-        &agents,
-        &agents[0],
-        fusion_params(&agents[0], CollaborationMode::V2v),
-    );
-    assert_eq!(w.step(0), 1);
-    let r = w.fusion.last_report().unwrap();
-    assert_eq!(r.fused, ["cav2"]);
-    assert_eq!(
-        r.dropped,
-        [("rsu1".to_string(), "mode"), ("rsu2".to_string(), "mode")]
-    );
-
-    let mut w = World::new(
-        &rt,
-        &agents,
-        &agents[2],
-        fusion_params(&agents[2], CollaborationMode::I2i),
-    );
-    assert_eq!(w.step(0), 1);
-    let r = w.fusion.last_report().unwrap();
-    assert_eq!(r.fused, ["rsu2"]);
-    assert_eq!(
-        r.dropped,
-        [("cav1".to_string(), "mode"), ("cav2".to_string(), "mode")]
-    );
-
-    let mut w = World::new(
-        &rt,
-        &agents,
-        &agents[2],
-        fusion_params(&agents[2], CollaborationMode::Ic),
-    );
-    assert_eq!(w.step(0), 1);
-    assert_eq!(
-        w.fusion.last_report().unwrap().fused,
-        ["cav1", "cav2", "rsu2"]
-    );
+    // (ego, mode, fused, dropped for the mode)
+    let cases: [(usize, CollaborationMode, &[&str], &[&str]); 3] = [
+        (0, CollaborationMode::V2v, &["cav2"], &["rsu1", "rsu2"]),
+        (2, CollaborationMode::I2i, &["rsu2"], &["cav1", "cav2"]),
+        (2, CollaborationMode::Ic, &["cav1", "cav2", "rsu2"], &[]),
+    ];
+    for (ego, mode, fused, dropped) in cases {
+        let mut w = World::new(
+            &rt,
+            &agents,
+            &agents[ego],
+            fusion_params(&agents[ego], mode),
+        );
+        assert_eq!(w.step(0), 1, "{mode:?}");
+        let r = w.fusion.last_report().unwrap();
+        assert_eq!(r.fused, fused, "{mode:?}");
+        let expected: Vec<(String, &str)> =
+            dropped.iter().map(|a| (a.to_string(), "mode")).collect();
+        assert_eq!(r.dropped, expected, "{mode:?}");
+    }
 }
 
 #[test]
