@@ -14,6 +14,11 @@
 #    pin them: 2.0 GB of NVIDIA wheels beside the 0.5 GB torch wheel, 3.6 GB
 #    unpacked. Build with scripts/cargo_cuda.sh (binaries in
 #    target/cuda/x86_64-unknown-linux-gnu/release). The CPU build is untouched.
+# 5. With --peer only (implies --cuda): the PyTorch peer's venv at .deps/peer-venv
+#    (peer/torch/README.md): the same torch wheel installed with --no-deps (1.2 GB
+#    unpacked; `import torch` of this CUDA build loads the NVIDIA libraries of step 4,
+#    which peer/torch preloads from .deps/libtorch-cuda/lib) and the few pure-Python
+#    packages of scripts/requirements-peer.txt, pinned.
 #
 # Downloads, the unpacked libtorch and the venv live in the user cache
 # ${XDG_CACHE_HOME:-$HOME/.cache}/v2xpnp and .deps only links there, so a fresh clone
@@ -28,13 +33,16 @@ CACHE="${XDG_CACHE_HOME:-$HOME/.cache}/v2xpnp"
 REQUIREMENTS="$ROOT/scripts/requirements-test.txt"
 
 CUDA="${V2XPNP_CUDA:-0}"
+PEER="${V2XPNP_PEER:-0}"
 for arg in "$@"; do
   case "$arg" in
     --cuda) CUDA=1 ;;
+    --peer) PEER=1 ;;
     -h | --help) sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
-    *) printf 'setup: error: unknown argument %s (--cuda, --help)\n' "$arg" >&2; exit 2 ;;
+    *) printf 'setup: error: unknown argument %s (--cuda, --peer, --help)\n' "$arg" >&2; exit 2 ;;
   esac
 done
+if [[ "$PEER" == 1 ]]; then CUDA=1; fi # import torch needs the NVIDIA libraries
 
 TORCH_VERSION=2.11.0
 CUDART_VERSION=13.0.96 # libtorch_cpu.so of this CUDA 13 build needs libcudart.so.13 ...
@@ -352,6 +360,39 @@ libtorch_cuda() {
   log "libtorch-cuda: $(cat "$dest/build-version") (CUDA) at .deps/libtorch-cuda, $(du -sh -L "$dest/lib" | cut -f1) of libraries; build with scripts/cargo_cuda.sh"
 }
 
+# --- 5. The PyTorch peer's venv (--peer) -----------------------------------------
+# Like the test venv: one per (requirements file, torch wheel) in the cache, linked
+# from .deps/peer-venv. The pinned packages first, then torch without its dependencies
+# (so pip has nothing to resolve against them).
+peer_venv() {
+  local reqs="$ROOT/scripts/requirements-peer.txt" hash dir torch
+  download_wheels
+  torch="${WHEELS[0]}"
+  hash="$({ sha256sum "$reqs" | cut -d' ' -f1; basename "$torch"; } | sha256sum | cut -d' ' -f1)"
+  dir="$CACHE/peer-venv-${hash:0:16}"
+  if [[ "$(cat "$dir/.complete" 2>/dev/null || true)" != "$hash" ]] \
+    || ! "$dir/bin/python" -c '' >/dev/null 2>&1; then
+    log "peer-venv: creating $dir (torch $TORCH_VERSION --no-deps, scripts/requirements-peer.txt)"
+    rm -rf -- "$dir"
+    python3 -m venv "$dir"
+    local pip=("$dir/bin/python" -m pip --disable-pip-version-check)
+    local wheelhouse="$CACHE/venv-wheels"
+    if ! "${pip[@]}" install --quiet --no-index --find-links "$wheelhouse" -r "$reqs" 2>/dev/null; then
+      log "peer-venv: downloading the pinned packages from PyPI"
+      "${pip[@]}" download --quiet --dest "$wheelhouse" -r "$reqs"
+      "${pip[@]}" install --quiet --no-index --find-links "$wheelhouse" -r "$reqs"
+    fi
+    "${pip[@]}" install --quiet --no-deps --no-compile "$torch"
+    # The import the peer does, with the libraries of step 4.
+    (cd "$ROOT/peer/torch" && "$dir/bin/python" -c \
+      'from v2xpnp_torch import load_torch; import sys; sys.stdout.write(load_torch().__version__)' \
+      >"$dir/.torch-version") || die "peer-venv: importing torch failed (see above)"
+    printf '%s\n' "$hash" >"$dir/.complete"
+  fi
+  link "$dir" "$DEPS/peer-venv"
+  log "peer-venv: .deps/peer-venv, torch $(cat "$dir/.torch-version") on CPU"
+}
+
 [[ "$(uname -sm)" == "Linux x86_64" ]] || die "only Linux x86_64 is supported (the torch wheel is manylinux x86_64)"
 debian_packages
 mkdir -p "$CACHE" "$DEPS"
@@ -363,4 +404,5 @@ fi
 libtorch
 venv
 if [[ "$CUDA" == 1 ]]; then libtorch_cuda; fi
+if [[ "$PEER" == 1 ]]; then peer_venv; fi
 log "done"
