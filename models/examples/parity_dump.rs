@@ -34,26 +34,41 @@ use v2xpnp_models::{ModelConfig, ModelError};
 /// How many agents the ego fuses: itself, a CAV and two RSUs (as `synthetic`).
 const AGENTS: usize = 4;
 
-struct Args {
-    config: PathBuf,
-    weights: PathBuf,
-    save_weights: Option<PathBuf>,
-    out: Option<PathBuf>,
-    points: usize,
-    threads: Option<i32>,
-    bench: usize,
+/// What to run (the command line's flags; `models/tests/torch_peer.rs` builds one).
+#[derive(Debug, Clone)]
+pub struct Args {
+    /// The model config.
+    pub config: PathBuf,
+    /// The weights file, or `seeded` for the seeded initial weights.
+    pub weights: PathBuf,
+    /// Where to write the weights that ran (for `seeded`).
+    pub save_weights: Option<PathBuf>,
+    /// Where to write the dump.
+    pub out: Option<PathBuf>,
+    /// Points of the synthetic cloud.
+    pub points: usize,
+    /// libtorch's intra-op threads (its default when `None`).
+    pub threads: Option<i32>,
+    /// Timed steps (0: none).
+    pub bench: usize,
+}
+
+impl Default for Args {
+    fn default() -> Self {
+        Self {
+            config: "models/configs/lite.yaml".into(),
+            weights: "models/weights/lite.safetensors".into(),
+            save_weights: None,
+            out: None,
+            points: 30_000,
+            threads: None,
+            bench: 0,
+        }
+    }
 }
 
 fn parse() -> Result<Args, String> {
-    let mut a = Args {
-        config: "models/configs/lite.yaml".into(),
-        weights: "models/weights/lite.safetensors".into(),
-        save_weights: None,
-        out: None,
-        points: 30_000,
-        threads: None,
-        bench: 0,
-    };
+    let mut a = Args::default();
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or(format!("{flag} needs a value"));
@@ -113,6 +128,7 @@ fn received(sent: &Tensor) -> Result<Tensor, ModelError> {
     Ok(Tensor::f_stack(&[sent.shallow_clone(), a, b, c], 1)?) // [1, N, C / r, H, W]
 }
 
+#[derive(Debug)]
 struct Step {
     tensors: Vec<(String, Tensor)>,
     times_ms: [f64; 4],
@@ -207,7 +223,8 @@ fn step(
     ))
 }
 
-fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
+/// Runs the dump and the bench of `args`; returns the bench's JSON line, if any.
+pub fn run(args: &Args) -> Result<Option<String>, Box<dyn std::error::Error>> {
     if let Some(n) = args.threads {
         tch::set_num_threads(n);
     }
@@ -289,7 +306,10 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         );
     }
 
-    if args.bench > 0 {
+    if args.bench == 0 {
+        return Ok(None);
+    }
+    {
         let warmup = 2;
         let mut times = Vec::with_capacity(args.bench);
         for it in 0..warmup + args.bench {
@@ -311,7 +331,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
-        println!(
+        Ok(Some(format!(
             "{{\"impl\": \"rust-tch\", \"threads\": {}, \"points\": {}, \"iterations\": {}, \
              \"agent_step_ms\": {:.2}, \"map_input_ms\": {:.2}, \"fusion_heads_ms\": {:.2}, \
              \"decode_nms_ms\": {:.2}, \"step_ms\": {:.2}}}",
@@ -323,9 +343,8 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             median(2),
             median(3),
             total
-        );
+        )))
     }
-    Ok(())
 }
 
 fn main() {
@@ -336,8 +355,12 @@ fn main() {
             std::process::exit(2);
         }
     };
-    if let Err(e) = run(&args) {
-        eprintln!("parity_dump: {e}");
-        std::process::exit(1);
+    match run(&args) {
+        Ok(Some(line)) => println!("{line}"),
+        Ok(None) => {}
+        Err(e) => {
+            eprintln!("parity_dump: {e}");
+            std::process::exit(1);
+        }
     }
 }
