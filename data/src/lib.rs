@@ -36,6 +36,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use nalgebra::Isometry3;
+use v2xpnp_msgs::pointcloud::Points;
 use v2xpnp_msgs::v2xpnp_msgs::{GroundTruth, VectorMap};
 use v2xpnp_ros::topics;
 use v2xpnp_rosbag::BagReader;
@@ -163,6 +164,27 @@ impl Default for SampleConfig {
     }
 }
 
+/// One agent's cloud placed in `map` ([`ScenarioBag::cloud_near`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacedCloud {
+    /// Its log time.
+    pub log_time_ns: u64,
+    /// Its header stamp.
+    pub stamp_ns: i64,
+    /// Its header frame.
+    pub frame_id: String,
+    /// Points in `frame_id` (m).
+    pub points: Points,
+    /// Pose of `frame_id` in `map`: the identity for a cloud in `map`, else the
+    /// agent's odometry at the header stamp (the one lookup policy) composed with
+    /// `/tf_static` `<agent>/base_link` -> `frame_id`. `None` without odometry then.
+    pub map_from_cloud: Option<Isometry3<f64>>,
+    /// Whether the frame is known: `map`, the agent's `base_link` or the child of a
+    /// `/tf_static` transform from it. An unknown frame is placed as if it were
+    /// `base_link`.
+    pub frame_known: bool,
+}
+
 /// A scenario bag with everything but the clouds loaded.
 #[derive(Debug)]
 pub struct ScenarioBag {
@@ -172,8 +194,10 @@ pub struct ScenarioBag {
     pub agents: Vec<AgentMeta>,
     /// Index of the ego in `agents`.
     pub ego: usize,
-    /// The vector map, if the bag has one.
+    /// The vector map, if the bag has one (the first logged).
     pub map: Option<VectorMap>,
+    metadata: BTreeMap<String, String>,
+    statics: read::StaticTransforms,
     base_from_lidar: Vec<Isometry3<f64>>,
     odometry: Vec<Vec<(i64, Isometry3<f64>)>>,
     ground_truth: BTreeMap<u64, GroundTruth>,
@@ -191,8 +215,21 @@ pub fn odometry_topic(agent: &str) -> String {
 }
 
 impl ScenarioBag {
-    /// Opens a bag and loads its agents, map, poses and ground truth.
+    /// Opens a bag and loads its agents, map, poses and ground truth. Every agent
+    /// must have odometry and the ego clouds (what samples need).
     pub fn open(path: &Path) -> Result<Self> {
+        Self::load(path, true)
+    }
+
+    /// Opens a bag to look at it rather than cut samples from it (`v2xpnp render`):
+    /// as [`ScenarioBag::open`], but an agent without an odometry topic has no
+    /// poses, and the ego need not have clouds ([`ScenarioBag::cloud_stamps`] is
+    /// then empty).
+    pub fn open_tolerant(path: &Path) -> Result<Self> {
+        Self::load(path, false)
+    }
+
+    fn load(path: &Path, strict: bool) -> Result<Self> {
         let reader = BagReader::open(path)?;
         let not = |what: String| DataError::NotAScenario {
             path: path.to_path_buf(),
@@ -209,11 +246,7 @@ impl ScenarioBag {
             // Fall back to the cloud topics: /<agent>/lidar/points.
             for t in reader.topics() {
                 if let Some(name) = topics::agent_of(&t.name, topics::LIDAR_POINTS) {
-                    let kind = if name.starts_with("rsu") {
-                        AgentType::Rsu
-                    } else {
-                        AgentType::Cav
-                    };
+                    let kind = AgentType::guess(name, None);
                     let index = match kind {
                         AgentType::Rsu => -1 - agents.len() as i32,
                         AgentType::Cav => agents.len() as i32,
@@ -228,7 +261,8 @@ impl ScenarioBag {
         }
         if agents.is_empty() {
             return Err(not(
-                "no agents: neither scenario metadata nor /<agent>/lidar/points topics".into(),
+                "no agents: no scenario metadata and no clouds (no /<agent>/lidar/points topic)"
+                    .into(),
             ));
         }
         let ego = meta
@@ -250,9 +284,10 @@ impl ScenarioBag {
         let mut odometry = Vec::with_capacity(agents.len());
         for a in &agents {
             let topic = odometry_topic(&a.name);
-            if reader.topic(&topic).is_none() {
+            if strict && reader.topic(&topic).is_none() {
                 return Err(not(format!("no {topic}")));
             }
+            // Empty without the topic.
             odometry.push(read::odometry(&reader, &topic, None)?);
         }
         let mut ground_truth = BTreeMap::new();
@@ -263,17 +298,22 @@ impl ScenarioBag {
             }
         }
         let ego_topic = lidar_topic(&agents[ego].name);
-        if reader.topic(&ego_topic).is_none() {
+        let cloud_stamps = if reader.topic(&ego_topic).is_some() {
+            // From the message indexes: the clouds themselves are read per sample.
+            reader.log_times(&ego_topic)?
+        } else if strict {
             return Err(not(format!("no {ego_topic} for the ego")));
-        }
-        // From the message indexes: the clouds themselves are read per sample.
-        let cloud_stamps = reader.log_times(&ego_topic)?;
+        } else {
+            Vec::new()
+        };
         Ok(Self {
             path: path.to_path_buf(),
             reader,
             agents,
             ego,
             map,
+            metadata: meta,
+            statics,
             base_from_lidar,
             odometry,
             ground_truth,
@@ -289,6 +329,95 @@ impl ScenarioBag {
     /// The ego's sweep stamps.
     pub fn cloud_stamps(&self) -> &[u64] {
         &self.cloud_stamps
+    }
+
+    /// The scenario metadata (the simulator's record, else the converter's; empty
+    /// without one): `agents`, `ego`, and the simulator's `preset` and `seed`.
+    pub fn metadata(&self) -> &BTreeMap<String, String> {
+        &self.metadata
+    }
+
+    /// Log times of the bag's first and last messages (`None`: no messages).
+    pub fn time_bounds(&self) -> Option<(u64, u64)> {
+        self.reader.time_bounds()
+    }
+
+    /// Log times of the first and last sweeps of all agents (`None`: no sweeps).
+    pub fn sweep_bounds(&self) -> Result<Option<(u64, u64)>> {
+        let mut bounds: Option<(u64, u64)> = None;
+        for a in &self.agents {
+            let topic = lidar_topic(&a.name);
+            if self.reader.topic(&topic).is_none() {
+                continue;
+            }
+            let times = self.reader.log_times(&topic)?;
+            if let (Some(&first), Some(&last)) = (times.first(), times.last()) {
+                bounds = Some(bounds.map_or((first, last), |(f, l)| (f.min(first), l.max(last))));
+            }
+        }
+        Ok(bounds)
+    }
+
+    /// The vector map in force at log time `stamp_ns`: the last logged at or before
+    /// it, else the first ([`ScenarioBag::map`] when the bag has one map message).
+    pub fn map_at(&self, stamp_ns: u64) -> Result<Option<VectorMap>> {
+        match self.reader.topic(topics::MAP) {
+            Some(t) if t.message_count > 1 => read::vector_map(&self.reader, Some(stamp_ns)),
+            _ => Ok(self.map.clone()),
+        }
+    }
+
+    /// Whether the bag has a ground-truth topic.
+    pub fn has_ground_truth(&self) -> bool {
+        self.reader.topic(topics::GROUND_TRUTH).is_some()
+    }
+
+    /// The ground truth logged nearest `stamp_ns`, at most `window_ns` away (the
+    /// earlier of two as near; by log time, like [`ScenarioBag::cloud_near`]).
+    pub fn ground_truth_near(&self, stamp_ns: u64, window_ns: u64) -> Result<Option<GroundTruth>> {
+        match read::nearest(&self.reader, topics::GROUND_TRUTH, stamp_ns, window_ns)? {
+            Some(raw) => Ok(Some(read::decode(&self.path, &raw)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The cloud of `agent` logged nearest `stamp_ns`, at most `window_ns` away (the
+    /// earlier of two as near), in its header frame with that frame's pose in `map`.
+    /// A `/tf_static` transform of the frame that is not finite is an error.
+    pub fn cloud_near(
+        &self,
+        agent: usize,
+        stamp_ns: u64,
+        window_ns: u64,
+    ) -> Result<Option<PlacedCloud>> {
+        let name = &self.agents[agent].name;
+        let Some(raw) = read::nearest(&self.reader, &lidar_topic(name), stamp_ns, window_ns)?
+        else {
+            return Ok(None);
+        };
+        let (header, points) = read::cloud(&self.path, &raw)?;
+        let stamp = header.stamp.as_nanos();
+        let frame = header.frame_id;
+        let (map_from_cloud, frame_known) = if frame == "map" {
+            (Some(Isometry3::identity()), true)
+        } else {
+            let base = format!("{name}/base_link");
+            let (base_from_cloud, known) = match self.statics.get(&(base.clone(), frame.clone())) {
+                Some(Some(t)) => (*t, true),
+                Some(None) => return Err(read::bad_static_transform(&self.path, &base, &frame)),
+                None => (Isometry3::identity(), frame == base),
+            };
+            let map_from_base = read::pose_in(&self.odometry[agent], stamp);
+            (map_from_base.map(|m| m * base_from_cloud), known)
+        };
+        Ok(Some(PlacedCloud {
+            log_time_ns: raw.log_time_ns,
+            stamp_ns: stamp,
+            frame_id: frame,
+            points,
+            map_from_cloud,
+            frame_known,
+        }))
     }
 
     /// The pose of `agent`'s lidar in `map` at `stamp_ns` (its odometry by the one
@@ -426,6 +555,212 @@ impl ScenarioBag {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use v2xpnp_msgs::builtin_interfaces::Time;
+    use v2xpnp_msgs::geometry_msgs::{Pose, Quaternion, Transform, TransformStamped, Vector3};
+    use v2xpnp_msgs::nav_msgs::Odometry;
+    use v2xpnp_msgs::pointcloud::write_points;
+    use v2xpnp_msgs::sensor_msgs::PointCloud2;
+    use v2xpnp_msgs::std_msgs::Header;
+    use v2xpnp_msgs::tf2_msgs::TFMessage;
+    use v2xpnp_msgs::v2xpnp_msgs::GroundTruthObject;
+    use v2xpnp_ros::Qos;
+    use v2xpnp_rosbag::{BagWriter, WriterOptions};
+
+    const T0: u64 = 1_700_000_000_000_000_000;
+    const DT: u64 = 100_000_000;
+
+    fn stamp(ns: u64) -> Time {
+        Time::from_nanos(ns as i64)
+    }
+
+    fn cloud(t: u64, frame: &str, xyz: [f32; 3]) -> PointCloud2 {
+        write_points(&Points::from_xyz(vec![xyz]), Header::new(stamp(t), frame)).unwrap()
+    }
+
+    fn map(t: u64, id: &str) -> VectorMap {
+        VectorMap {
+            header: Header::new(stamp(t), "map"),
+            map_id: id.into(),
+            polylines: Vec::new(),
+        }
+    }
+
+    /// cav1 at (10, 0) with its lidar 1 m ahead; rsu1 without odometry, a cloud in
+    /// `map` at T0 and one in a frame without `/tf_static` at T0 + DT; two maps
+    /// (T0, T0 + 2 DT); ground truth at T0, T0 + DT, T0 + 2 DT with object id = frame.
+    fn write_instant_bag(path: &Path) {
+        let mut bag = BagWriter::create_file(path, WriterOptions::default()).unwrap();
+        bag.add_topic::<TFMessage>(topics::TF_STATIC, &Qos::transient_local())
+            .unwrap();
+        bag.add_topic::<VectorMap>(topics::MAP, &Qos::transient_local())
+            .unwrap();
+        bag.add_topic::<GroundTruth>(topics::GROUND_TRUTH, &Qos::reliable(10))
+            .unwrap();
+        bag.add_topic::<Odometry>(&odometry_topic("cav1"), &Qos::default())
+            .unwrap();
+        for a in ["cav1", "rsu1"] {
+            bag.add_topic::<PointCloud2>(&lidar_topic(a), &Qos::sensor_data())
+                .unwrap();
+        }
+        let tf = TransformStamped {
+            header: Header::new(stamp(T0), "cav1/base_link"),
+            child_frame_id: "cav1/lidar".into(),
+            transform: Transform {
+                translation: Vector3 {
+                    x: 1.0,
+                    y: 0.0,
+                    z: 0.0,
+                },
+                rotation: Quaternion::default(),
+            },
+        };
+        bag.write(
+            topics::TF_STATIC,
+            T0,
+            &TFMessage {
+                transforms: vec![tf],
+            },
+        )
+        .unwrap();
+        bag.write(topics::MAP, T0, &map(T0, "first")).unwrap();
+        bag.write(topics::MAP, T0 + 2 * DT, &map(T0 + 2 * DT, "second"))
+            .unwrap();
+        for f in 0..3 {
+            let t = T0 + f * DT;
+            let gt = GroundTruth {
+                header: Header::new(stamp(t), "map"),
+                objects: vec![GroundTruthObject {
+                    id: f as u32,
+                    ..GroundTruthObject::default()
+                }],
+            };
+            bag.write(topics::GROUND_TRUTH, t, &gt).unwrap();
+            let mut odom = Odometry {
+                header: Header::new(stamp(t), "map"),
+                ..Odometry::default()
+            };
+            odom.pose.pose = Pose::from_xyz_yaw(10.0, 0.0, 0.0, 0.0);
+            bag.write(&odometry_topic("cav1"), t, &odom).unwrap();
+            bag.write(
+                &lidar_topic("cav1"),
+                t,
+                &cloud(t, "cav1/lidar", [1.0, 0.0, 0.0]),
+            )
+            .unwrap();
+        }
+        bag.write(&lidar_topic("rsu1"), T0, &cloud(T0, "map", [3.0, 4.0, 0.0]))
+            .unwrap();
+        bag.write(
+            &lidar_topic("rsu1"),
+            T0 + DT,
+            &cloud(T0 + DT, "rsu1/other", [0.0, 0.0, 0.0]),
+        )
+        .unwrap();
+        bag.write_metadata(
+            simbag::METADATA_NAME,
+            [
+                ("ego".to_string(), "cav1".to_string()),
+                ("agents".to_string(), "cav1:1:cav,rsu1:-1:rsu".to_string()),
+                ("preset".to_string(), "test".to_string()),
+            ]
+            .into(),
+        )
+        .unwrap();
+        bag.finish().unwrap();
+    }
+
+    #[test]
+    fn one_instant_reads_clouds_ground_truth_and_maps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("instant.mcap");
+        write_instant_bag(&path);
+
+        // Samples need every agent's odometry; looking at one instant does not.
+        let err = ScenarioBag::open(&path).unwrap_err().to_string();
+        assert!(err.contains("no /rsu1/localization/odometry"), "{err}");
+        let bag = ScenarioBag::open_tolerant(&path).unwrap();
+        let names: Vec<&str> = bag.agents.iter().map(|a| a.name.as_str()).collect();
+        assert_eq!(names, ["cav1", "rsu1"]);
+        assert_eq!(bag.agents[bag.ego].name, "cav1");
+        assert_eq!(
+            bag.metadata().get("preset").map(String::as_str),
+            Some("test")
+        );
+        assert_eq!(bag.time_bounds(), Some((T0, T0 + 2 * DT)));
+        assert_eq!(bag.sweep_bounds().unwrap(), Some((T0, T0 + 2 * DT)));
+        assert!(bag.map_from_base(1, T0).is_none());
+
+        // cav1's point 1 m ahead of its lidar, 1 m ahead of base_link at (10, 0).
+        let c = bag
+            .cloud_near(0, T0 + DT + 30_000_000, 1_000_000_000)
+            .unwrap()
+            .unwrap();
+        assert_eq!((c.log_time_ns, c.stamp_ns), (T0 + DT, (T0 + DT) as i64));
+        assert!(c.frame_known);
+        let p = c.map_from_cloud.unwrap() * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!(
+            (p - nalgebra::Point3::new(12.0, 0.0, 0.0)).norm() < 1e-9,
+            "{p}"
+        );
+        // In `map`: no odometry needed. In an unknown frame: placed as base_link,
+        // which rsu1 has no pose for.
+        let c = bag.cloud_near(1, T0, 10_000_000).unwrap().unwrap();
+        assert!(c.frame_known && c.map_from_cloud == Some(Isometry3::identity()));
+        let c = bag.cloud_near(1, T0 + DT, 10_000_000).unwrap().unwrap();
+        assert_eq!(c.frame_id, "rsu1/other");
+        assert!(!c.frame_known && c.map_from_cloud.is_none());
+        assert!(bag
+            .cloud_near(1, T0 + 2 * DT, 10_000_000)
+            .unwrap()
+            .is_none());
+
+        // Ground truth: the nearest within the window, the earlier of two as near.
+        let id = |t: u64, w: u64| {
+            bag.ground_truth_near(t, w)
+                .unwrap()
+                .map(|g| g.objects[0].id)
+        };
+        assert_eq!(id(T0 + DT + 40_000_000, 1_000_000_000), Some(1));
+        assert_eq!(id(T0 + DT / 2, 1_000_000_000), Some(0));
+        assert_eq!(id(T0 + 40 * DT, 1_000_000_000), None);
+        assert_eq!(id(T0 + 2 * DT + 150_000_000, 100_000_000), None);
+        assert!(bag.has_ground_truth());
+
+        // Maps: the last logged at or before the instant, else the first.
+        let map_id = |t: u64| bag.map_at(t).unwrap().map(|m| m.map_id);
+        assert_eq!(bag.map.as_ref().map(|m| m.map_id.as_str()), Some("first"));
+        assert_eq!(map_id(T0 - 1).as_deref(), Some("first"));
+        assert_eq!(map_id(T0 + DT).as_deref(), Some("first"));
+        assert_eq!(map_id(T0 + 2 * DT).as_deref(), Some("second"));
+    }
+
+    #[test]
+    fn agents_without_metadata_come_from_the_cloud_topics() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bare.mcap");
+        let mut bag = BagWriter::create_file(&path, WriterOptions::default()).unwrap();
+        for a in ["infra_1", "cav2"] {
+            bag.add_topic::<PointCloud2>(&lidar_topic(a), &Qos::sensor_data())
+                .unwrap();
+            bag.write(&lidar_topic(a), T0, &cloud(T0, "map", [0.0; 3]))
+                .unwrap();
+        }
+        bag.finish().unwrap();
+        let bag = ScenarioBag::open_tolerant(&path).unwrap();
+        let agents: Vec<(&str, i32, AgentType)> = bag
+            .agents
+            .iter()
+            .map(|a| (a.name.as_str(), a.index, a.kind))
+            .collect();
+        // In topic order; the kind from the vocabulary's guess (V2X-Real's infra).
+        assert_eq!(
+            agents,
+            [("cav2", 0, AgentType::Cav), ("infra_1", -2, AgentType::Rsu)]
+        );
+        assert!(bag.metadata().is_empty());
+        let err = ScenarioBag::open(&path).unwrap_err().to_string();
+        assert!(err.contains("no /cav2/localization/odometry"), "{err}");
+    }
 
     #[test]
     fn samples_of_a_simulated_bag_have_history_poses_and_futures() {

@@ -1,7 +1,7 @@
-//! The lookups every reader of a scenario bag shares: [`crate::ScenarioBag`] (the
-//! samples) and `v2xpnp render` (one instant) read odometry, `/tf_static`, the
-//! vector map, the metadata's agents and the message nearest an instant through
-//! these, so that a bag reads the same way everywhere.
+//! The lookups of [`crate::ScenarioBag`], the one reader of scenario bags (the
+//! samples of training and evaluation, and one instant for `v2xpnp render`):
+//! odometry, `/tf_static`, the vector map, the metadata's agents and the message
+//! nearest an instant, so that a bag reads the same way everywhere.
 
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -191,10 +191,8 @@ pub fn render_step(
     fused: &[String],
     png: &Path,
 ) -> anyhow::Result<()> {
-    let reader = BagReader::open(bag.path())
-        .with_context(|| format!("cannot read {}", bag.path().display()))?;
     let mut snapshot = load_snapshot(
-        &reader,
+        bag,
         s.stamp_ns,
         &SnapshotOptions {
             agents: None,

@@ -3,9 +3,10 @@
 //! boxes with their ids, the lanes, the agents' poses and the ego's evaluation range.
 //!
 //! For each agent the cloud nearest the instant is drawn, placed by the agent's
-//! odometry interpolated at the cloud's stamp composed with the `/tf_static`
-//! transform `<agent>/base_link` -> `<agent>/lidar`. The bag is read through
-//! `v2xpnp_data::read`, the lookups `ScenarioBag` uses.
+//! odometry at the cloud's stamp (the one lookup policy) composed with the
+//! `/tf_static` transform `<agent>/base_link` -> `<agent>/lidar`. The bag is read
+//! through `v2xpnp_data::ScenarioBag` (opened tolerantly: an agent without odometry
+//! is drawn without a pose), the reader of training and evaluation.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,13 +15,7 @@ use std::time::Instant;
 use anyhow::{bail, Context as _, Result};
 use clap::Args;
 use nalgebra::{Isometry3, Point3};
-use v2xpnp_msgs::v2xpnp_msgs::GroundTruth;
-use v2xpnp_ros::topics;
-use v2xpnp_rosbag::BagReader;
-use v2xpnp_vocab::AgentType;
-
-use v2xpnp_data::simbag::METADATA_NAME;
-use v2xpnp_data::{lidar_topic, odometry_topic, read};
+use v2xpnp_data::ScenarioBag;
 use v2xpnp_render::{palette, render_snapshot, AgentView, Snapshot, View};
 
 /// How far from the instant a cloud, odometry or ground truth may be, nanoseconds.
@@ -147,53 +142,23 @@ pub fn resolve_stamp(
 
 /// Reads one instant of a bag: for each agent the cloud nearest `stamp_ns` (within
 /// [`WINDOW_NS`]) in `map`, its pose, the ground truth nearest the instant and the
-/// vector map.
+/// vector map in force then; everything through [`ScenarioBag`].
 pub fn load_snapshot(
-    bag: &BagReader,
+    bag: &ScenarioBag,
     stamp_ns: u64,
     options: &SnapshotOptions,
 ) -> Result<Snapshot> {
     let path = bag.path();
-    let meta = bag.metadata_record(METADATA_NAME).map(|m| &m.entries);
-
-    // Agents: every `/<agent>/lidar/points` cloud topic, in the metadata's order.
-    let mut cloud_agents: Vec<String> = bag
-        .topics()
-        .iter()
-        .filter(|t| t.type_name.replace("/msg/", "/") == "sensor_msgs/PointCloud2")
-        .filter_map(|t| topics::agent_of(&t.name, topics::LIDAR_POINTS))
-        .map(str::to_string)
-        .collect();
-    if cloud_agents.is_empty() {
-        bail!(
-            "{}: no clouds (no /<agent>/{} topic of type sensor_msgs/msg/PointCloud2)",
-            path.display(),
-            topics::LIDAR_POINTS
-        );
-    }
-    let declared = meta
-        .and_then(|m| m.get("agents"))
-        .map(|a| read::parse_agents(a))
-        .unwrap_or_default();
-    let rank = |n: &str| {
-        declared
-            .iter()
-            .position(|d| d.name == n)
-            .unwrap_or(usize::MAX)
-    };
-    cloud_agents.sort_by(|a, b| rank(a).cmp(&rank(b)).then(a.cmp(b)));
-    let kind_of = |n: &str| match declared.iter().find(|d| d.name == n) {
-        Some(d) => d.kind,
-        None => AgentType::guess(n, None),
-    };
+    let meta = bag.metadata();
+    let names: Vec<&str> = bag.agents.iter().map(|a| a.name.as_str()).collect();
 
     if let Some(wanted) = &options.agents {
         for w in wanted {
-            if !cloud_agents.contains(w) {
+            if !names.contains(&w.as_str()) {
                 bail!(
-                    "{}: --agents {w}: no such agent (the bag has clouds of {})",
+                    "{}: --agents {w}: no such agent (the bag's agents are {})",
                     path.display(),
-                    cloud_agents.join(", ")
+                    names.join(", ")
                 );
             }
         }
@@ -206,74 +171,46 @@ pub fn load_snapshot(
                 .is_none_or(|w| w.iter().any(|x| x == n))
     };
 
-    let window = (
-        stamp_ns.saturating_sub(WINDOW_NS),
-        stamp_ns.saturating_add(WINDOW_NS + 1),
-    );
-    let statics = read::static_transforms(bag)?;
-    let map = read::vector_map(bag, Some(stamp_ns))?;
-    let ground_truth = match read::nearest(bag, topics::GROUND_TRUTH, stamp_ns, WINDOW_NS)? {
-        Some(raw) => Some(read::decode::<GroundTruth>(path, &raw)?),
-        None => {
-            if bag.topic(topics::GROUND_TRUTH).is_some() {
-                tracing::warn!(
-                    "{}: no ground truth within 1 s of the instant",
-                    path.display()
-                );
-            }
-            None
-        }
-    };
+    let map = bag.map_at(stamp_ns)?;
+    let ground_truth = bag.ground_truth_near(stamp_ns, WINDOW_NS)?;
+    if ground_truth.is_none() && bag.has_ground_truth() {
+        tracing::warn!(
+            "{}: no ground truth within 1 s of the instant",
+            path.display()
+        );
+    }
 
-    let stamp_i64 = i64::try_from(stamp_ns).unwrap_or(i64::MAX);
-    let mut agents = Vec::with_capacity(cloud_agents.len());
+    let mut agents = Vec::with_capacity(bag.agents.len());
     let mut clouds = 0usize;
-    for (index, name) in cloud_agents.iter().enumerate() {
-        let odom = read::odometry(bag, &odometry_topic(name), Some(window))?;
-        let pose = read::pose_in(&odom, stamp_i64);
+    for (index, agent) in bag.agents.iter().enumerate() {
+        let name = &agent.name;
+        let pose = bag.map_from_base(index, stamp_ns);
         let mut view = AgentView {
             name: name.clone(),
-            kind: kind_of(name),
+            kind: agent.kind,
             color: palette::agent(index),
             pose_xy_yaw: pose.map(|p| [p.translation.x, p.translation.y, yaw_of(&p)]),
             cloud_stamp_ns: None,
             points_in_map: Vec::new(),
         };
-        let raw = if wants_cloud(name) {
-            read::nearest(bag, &lidar_topic(name), stamp_ns, WINDOW_NS)?
+        let cloud = if wants_cloud(name) {
+            bag.cloud_near(index, stamp_ns, WINDOW_NS)?
         } else {
             None
         };
-        if let Some(raw) = raw {
-            let (header, points) = read::cloud(path, &raw)?;
-            let cloud_stamp = header.stamp.as_nanos();
-            let frame = header.frame_id;
-            let map_from_cloud = if frame == "map" {
-                Some(Isometry3::identity())
-            } else {
-                let base = format!("{name}/base_link");
-                let base_from_cloud = match statics.get(&(base.clone(), frame.clone())) {
-                    Some(Some(t)) => *t,
-                    Some(None) => {
-                        return Err(read::bad_static_transform(path, &base, &frame).into())
-                    }
-                    None => {
-                        if frame != base {
-                            tracing::warn!(
-                                "{}: no /tf_static {base} -> {frame}; drawing the cloud of {name} as if in {base}",
-                                path.display()
-                            );
-                        }
-                        Isometry3::identity()
-                    }
-                };
-                read::pose_in(&odom, cloud_stamp)
-                    .map(|map_from_base| map_from_base * base_from_cloud)
-            };
-            match map_from_cloud {
+        if let Some(cloud) = cloud {
+            if !cloud.frame_known {
+                tracing::warn!(
+                    "{}: no /tf_static {name}/base_link -> {}; drawing the cloud of {name} as if in {name}/base_link",
+                    path.display(),
+                    cloud.frame_id
+                );
+            }
+            match cloud.map_from_cloud {
                 Some(map_from_cloud) => {
                     let m = map_from_cloud.cast::<f32>();
-                    view.points_in_map = points
+                    view.points_in_map = cloud
+                        .points
                         .xyz_m
                         .iter()
                         .map(|p| {
@@ -281,7 +218,7 @@ pub fn load_snapshot(
                             [q.x, q.y, q.z]
                         })
                         .collect();
-                    view.cloud_stamp_ns = Some(cloud_stamp);
+                    view.cloud_stamp_ns = Some(cloud.stamp_ns);
                     clouds += 1;
                 }
                 None => tracing::warn!(
@@ -304,16 +241,13 @@ pub fn load_snapshot(
         );
     }
 
-    let ego = options
-        .ego
-        .clone()
-        .or_else(|| meta.and_then(|m| m.get("ego")).cloned());
+    let ego = options.ego.clone().or_else(|| meta.get("ego").cloned());
     if let Some(e) = &ego {
-        if !cloud_agents.contains(e) {
+        if !names.contains(&e.as_str()) {
             bail!(
                 "{}: ego {e} is not an agent of the bag ({})",
                 path.display(),
-                cloud_agents.join(", ")
+                names.join(", ")
             );
         }
     }
@@ -321,12 +255,9 @@ pub fn load_snapshot(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| path.display().to_string());
-    let scene = meta.and_then(|m| {
-        let preset = m.get("preset")?;
-        Some(match m.get("seed") {
-            Some(seed) => format!("preset {preset}, seed {seed}"),
-            None => format!("preset {preset}"),
-        })
+    let scene = meta.get("preset").map(|preset| match meta.get("seed") {
+        Some(seed) => format!("preset {preset}, seed {seed}"),
+        None => format!("preset {preset}"),
     });
     Ok(Snapshot {
         bag_name,
@@ -342,7 +273,7 @@ pub fn load_snapshot(
 
 /// Renders the picture of the arguments.
 pub fn render(args: &RenderArgs) -> Result<(Snapshot, v2xpnp_render::BevCanvas)> {
-    let bag = BagReader::open(&args.bag)
+    let bag = ScenarioBag::open_tolerant(&args.bag)
         .with_context(|| format!("cannot open the bag {}", args.bag.display()))?;
     let bounds = bag
         .time_bounds()
@@ -350,16 +281,10 @@ pub fn render(args: &RenderArgs) -> Result<(Snapshot, v2xpnp_render::BevCanvas)>
     let mut stamp_ns = resolve_stamp(&args.bag, bounds, args.time, args.stamp_ns)?;
     if args.time.is_none() && args.stamp_ns.is_none() {
         // Default: the middle of the sweeps (simulated ground truth runs on past them).
-        let info = bag
-            .info()
+        let sweeps = bag
+            .sweep_bounds()
             .with_context(|| format!("cannot read {}", args.bag.display()))?;
-        let clouds = info
-            .topics
-            .iter()
-            .filter(|t| t.topic.type_name == "sensor_msgs/msg/PointCloud2");
-        let first = clouds.clone().filter_map(|t| t.first_ns).min();
-        let last = clouds.filter_map(|t| t.last_ns).max();
-        if let (Some(first), Some(last)) = (first, last) {
+        if let Some((first, last)) = sweeps {
             stamp_ns = first + (last - first) / 2;
         }
     }
