@@ -90,7 +90,8 @@ fn parse() -> Result<Args, String> {
 
 /// The history clouds, oldest first: frame `k` is the synthetic cloud seen from a
 /// sensor 4 m further back per frame of age (so the static scene moves by +4 m in x),
-/// cut to 90 % of its points from frame `k` on, so the frames differ in content too.
+/// without its first `2 k` % of points (`k = 0` the oldest), so the frames differ in
+/// content too.
 fn history_clouds(points: usize, t: usize) -> Vec<(Vec<[f32; 3]>, Vec<f32>)> {
     let (xyz, intensity) = lidar_like_cloud(points);
     (0..t)
