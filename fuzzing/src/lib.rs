@@ -110,15 +110,47 @@ fn check_cloud(cloud: &PointCloud2) {
     }
 }
 
-/// The fusion node's payload decoder on a feature.
+/// The payload decoders on a feature: [`feature::decode`], and the bounded
+/// [`feature::decode_expecting`] the fusion node runs, against the message's own
+/// shape (where it must agree with `decode`) and against the lite model's link
+/// (8 x 50 x 88, up to 5 frames), where what it accepts must be of that shape.
 fn check_feature(msg: &BevFeature) {
-    if let Ok(map) = feature::decode(msg) {
+    let plain = feature::decode(msg);
+    if let Ok(map) = &plain {
         assert_eq!(
             map.values.len(),
             map.shape.len(),
             "decoded values do not fill the declared shape {:?}",
             map.shape
         );
+    }
+    let own = feature::Expected {
+        channels: msg.channels,
+        height: msg.height,
+        width: msg.width,
+        max_frames: msg.frames.max(1),
+    };
+    let bounded = feature::decode_expecting(msg, &own);
+    assert_eq!(
+        plain.as_ref().ok(),
+        bounded.as_ref().ok(),
+        "decode and decode_expecting of the message's own shape disagree"
+    );
+    let link = feature::Expected {
+        channels: 8,
+        height: 50,
+        width: 88,
+        max_frames: 5,
+    };
+    if let Ok(map) = feature::decode_expecting(msg, &link) {
+        let s = map.shape;
+        assert_eq!(
+            (s.channels, s.height, s.width),
+            (8, 50, 88),
+            "another shape passed"
+        );
+        assert!((1..=5).contains(&s.frames), "{} frames passed", s.frames);
+        assert!(msg.payload.len() <= link.max_payload_bytes());
     }
 }
 
@@ -175,7 +207,7 @@ pub fn pointcloud_layout(data: &[u8]) {
 
 /// The BevFeature payload codec: shape, dtype, codec, declared raw size and payload
 /// chosen by the input (declared sizes far beyond the payload included), through the
-/// fusion node's decoder.
+/// decoder and the fusion node's bounded decoder.
 pub fn feature_codec(data: &[u8]) {
     let mut u = Unstructured::new(data);
     let Ok(msg) = fuzzed_feature(&mut u) else {

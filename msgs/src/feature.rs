@@ -24,6 +24,12 @@
 //! decompress to exactly `raw_size` bytes or that holds a non-finite value. Every
 //! failure is a [`FeatureError`] naming the field and the values.
 //!
+//! A receiver that knows its link (the fusion node) calls [`decode_expecting`]
+//! instead: the declared shape must be the link's ([`Expected`]) and the payload no
+//! longer than its raw size compresses to at worst, checked on the header before
+//! anything is allocated or decompressed ([`check_expected`]). [`decode`] alone
+//! accepts any shape up to [`MAX_RAW_SIZE`] (bag tools).
+//!
 //! ```
 //! use v2xpnp_msgs::builtin_interfaces::Time;
 //! use v2xpnp_msgs::feature::{decode, encode, Codec, Dtype, Shape};
@@ -266,6 +272,36 @@ pub enum FeatureError {
         /// The limit.
         limit: u64,
     },
+    /// The declared map shape is not the one the receiver's link carries
+    /// ([`decode_expecting`]).
+    #[error(
+        "maps of {channels} x {height} x {width} (frames {frames}), the receiver expects \
+         {} x {} x {} (frames 1 to {})",
+        expected.channels, expected.height, expected.width, expected.max_frames
+    )]
+    UnexpectedShape {
+        /// Declared `frames`.
+        frames: u32,
+        /// Declared `channels`.
+        channels: u32,
+        /// Declared `height`.
+        height: u32,
+        /// Declared `width`.
+        width: u32,
+        /// What the receiver takes.
+        expected: Expected,
+    },
+    /// The payload is longer than its declared size can compress to
+    /// ([`decode_expecting`]).
+    #[error("payload of {len} bytes exceeds the {limit} bytes a raw_size of {raw_size} can take")]
+    PayloadTooLarge {
+        /// Bytes present.
+        len: usize,
+        /// The most a payload of this raw size may hold.
+        limit: usize,
+        /// `raw_size`.
+        raw_size: u32,
+    },
     /// `frame_stamps` has not one stamp per frame.
     #[error("frame_stamps has {stamps} entries for {frames} frames")]
     FrameStamps {
@@ -374,6 +410,109 @@ pub enum FeatureError {
         /// The value.
         value: f32,
     },
+}
+
+/// What a receiver takes: the link's map shape and the most frames per message. A
+/// message is checked against it ([`check_expected`]) before anything is allocated
+/// or decompressed, so a header that claims a huge map costs nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Expected {
+    /// Channels per map (the link's, after compression).
+    pub channels: u32,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// Most maps per message (1 for one-step communication, the history length for
+    /// multi-step).
+    pub max_frames: u32,
+}
+
+impl Expected {
+    /// The largest `raw_size` a message may declare (F32, `max_frames` maps).
+    pub fn max_raw_size(&self) -> u64 {
+        Shape {
+            frames: self.max_frames,
+            channels: self.channels,
+            height: self.height,
+            width: self.width,
+        }
+        .len_u64()
+            * Dtype::F32.size() as u64
+    }
+    /// The largest payload a message may carry: its LZ4 worst case of
+    /// [`Expected::max_raw_size`] plus the size prefix. With the rest of a message
+    /// (frame stamps and poses, at most `max_frames` each, and strings) it bounds
+    /// what a receiver should accept on the wire: [`Expected::max_message_bytes`].
+    pub fn max_payload_bytes(&self) -> usize {
+        max_payload_for(self.max_raw_size().min(MAX_RAW_SIZE) as usize)
+    }
+    /// A bound on a whole message's CDR size: the payload bound, 56 bytes of stamp
+    /// and pose per frame, and 64 KiB for the header, ids and grid.
+    pub fn max_message_bytes(&self) -> usize {
+        self.max_payload_bytes() + self.max_frames as usize * (8 + 56) + (64 << 10)
+    }
+}
+
+/// The most bytes a payload declaring `raw_size` may hold: `raw_size` itself for
+/// CODEC_NONE, LZ4's worst case plus the 4-byte prefix for LZ4.
+fn max_payload_for(raw_size: usize) -> usize {
+    4 + lz4_flex::block::get_maximum_output_size(raw_size)
+}
+
+/// Checks `msg`'s declared sizes against what the receiver takes (`expected`) and
+/// then [`validate`]s it, touching nothing but the header: the shape must be the
+/// link's (`channels` x `height` x `width`, 1 to `max_frames` maps), and the payload
+/// no longer than its `raw_size` compresses to at worst (exactly `raw_size` for
+/// CODEC_NONE; a longer LZ4 block is refused by its length alone).
+///
+/// # Errors
+///
+/// [`FeatureError::UnexpectedShape`], [`FeatureError::PayloadTooLarge`], or what
+/// [`validate`] finds.
+pub fn check_expected(
+    msg: &BevFeature,
+    expected: &Expected,
+) -> Result<(Dtype, Codec), FeatureError> {
+    let shape = Shape::of(msg);
+    if (shape.channels, shape.height, shape.width)
+        != (expected.channels, expected.height, expected.width)
+        || shape.frames == 0
+        || shape.frames > expected.max_frames
+    {
+        return Err(FeatureError::UnexpectedShape {
+            frames: shape.frames,
+            channels: shape.channels,
+            height: shape.height,
+            width: shape.width,
+            expected: *expected,
+        });
+    }
+    let (dtype, codec) = validate(msg)?;
+    let limit = match codec {
+        Codec::None => msg.raw_size as usize,
+        Codec::Lz4 => max_payload_for(msg.raw_size as usize),
+    };
+    if msg.payload.len() > limit {
+        return Err(FeatureError::PayloadTooLarge {
+            len: msg.payload.len(),
+            limit,
+            raw_size: msg.raw_size,
+        });
+    }
+    Ok((dtype, codec))
+}
+
+/// [`decode`] for a receiver that knows what it takes: [`check_expected`] first, so
+/// a message declaring another shape or carrying an oversized payload is refused
+/// before any allocation or decompression. What the fusion node and the demo use.
+///
+/// # Errors
+///
+/// As [`check_expected`] and [`decode`].
+pub fn decode_expecting(msg: &BevFeature, expected: &Expected) -> Result<FeatureMap, FeatureError> {
+    check_expected(msg, expected)?;
+    decode(msg)
 }
 
 /// Checks everything of a message but its payload bytes: dtype, codec and
@@ -661,6 +800,14 @@ pub fn decode(msg: &BevFeature) -> Result<FeatureMap, FeatureError> {
             &msg.payload
         }
         Codec::Lz4 => {
+            let limit = max_payload_for(raw_size);
+            if msg.payload.len() > limit {
+                return Err(FeatureError::PayloadTooLarge {
+                    len: msg.payload.len(),
+                    limit,
+                    raw_size: msg.raw_size,
+                });
+            }
             let Some((prefix, block)) = msg.payload.split_first_chunk::<4>() else {
                 return Err(FeatureError::Truncated {
                     len: msg.payload.len(),
@@ -1019,6 +1166,106 @@ mod tests {
             decode(&m),
             Err(FeatureError::NonFinite { index: 0, .. })
         ));
+    }
+
+    fn expected() -> Expected {
+        Expected {
+            channels: 3,
+            height: 5,
+            width: 8,
+            max_frames: 1,
+        }
+    }
+
+    #[test]
+    fn a_receiver_refuses_other_shapes_and_oversized_payloads_before_decoding() {
+        let (msg, v) = encoded(Dtype::F16, Codec::Lz4);
+        assert_eq!(
+            decode_expecting(&msg, &expected()).unwrap().values.len(),
+            v.len()
+        );
+        // The flood of issue 14: a payload of about 1 MB (zeros compress 255:1) whose
+        // header claims 8 x 4096 x 4096 f16 maps, consistent in itself.
+        let mut flood = header();
+        flood.frames = 1;
+        flood.channels = 8;
+        flood.height = 4096;
+        flood.width = 4096;
+        flood.x_min_m = 0.0;
+        flood.x_max_m = 4096.0;
+        flood.y_min_m = 0.0;
+        flood.y_max_m = 4096.0;
+        flood.resolution_m = 1.0;
+        flood.dtype = Dtype::F16.code();
+        flood.codec = Codec::Lz4.code();
+        flood.raw_size = 8 * 4096 * 4096 * 2;
+        flood.payload = flood.raw_size.to_le_bytes().to_vec();
+        flood.payload.resize(1 << 20, 0);
+        assert_eq!(
+            validate(&flood),
+            Ok((Dtype::F16, Codec::Lz4)),
+            "the header alone is consistent"
+        );
+        let e = check_expected(&flood, &expected()).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                FeatureError::UnexpectedShape {
+                    channels: 8,
+                    height: 4096,
+                    width: 4096,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("the receiver expects 3 x 5 x 8"),
+            "{e}"
+        );
+        let check = |f: &dyn Fn(&mut BevFeature), want: &str| {
+            let mut m = msg.clone();
+            f(&mut m);
+            let e = decode_expecting(&m, &expected()).unwrap_err().to_string();
+            assert!(e.contains(want), "{e:?} lacks {want:?}");
+        };
+        check(&|m| m.channels = 4, "maps of 4 x 5 x 8 (frames 1)");
+        check(&|m| m.width = 9, "maps of 3 x 5 x 9");
+        check(
+            &|m| m.frames = 2,
+            "(frames 2), the receiver expects 3 x 5 x 8 (frames 1 to 1)",
+        );
+        check(&|m| m.frames = 0, "(frames 0)");
+        // An LZ4 payload longer than its raw size can compress to, at worst.
+        let limit = 4 + lz4_flex::block::get_maximum_output_size(msg.raw_size as usize);
+        check(
+            &|m| m.payload.resize(limit + 1, 0),
+            &format!(
+                "exceeds the {limit} bytes a raw_size of {} can take",
+                msg.raw_size
+            ),
+        );
+        let mut long = msg.clone();
+        long.payload.resize(limit + 1, 0);
+        assert!(matches!(
+            decode(&long),
+            Err(FeatureError::PayloadTooLarge { .. })
+        ));
+        // Multi-step: up to max_frames maps.
+        let (ms, _) = multi_step(3);
+        let mut e3 = expected();
+        e3.max_frames = 3;
+        assert!(decode_expecting(&ms, &e3).is_ok());
+        e3.max_frames = 2;
+        assert!(matches!(
+            decode_expecting(&ms, &e3),
+            Err(FeatureError::UnexpectedShape { frames: 3, .. })
+        ));
+        // The bounds a receiver sets on the wire.
+        let e = expected();
+        assert_eq!(e.max_raw_size(), 3 * 5 * 8 * 4);
+        assert!(e.max_payload_bytes() >= 4 + 3 * 5 * 8 * 4);
+        assert!(e.max_message_bytes() > e.max_payload_bytes());
     }
 
     #[test]

@@ -55,6 +55,16 @@ impl Drops {
         }
     }
 
+    /// Counts `n` drops of `reason` at once (messages known lost, such as a gap in a
+    /// peer's sequence numbers), logged as [`Drops::drop`] logs one.
+    pub fn drop_n(&mut self, reason: &'static str, n: u64, detail: impl fmt::Display) {
+        if n == 0 {
+            return;
+        }
+        *self.counts.entry(reason).or_insert(0) += n - 1;
+        self.drop(reason, detail);
+    }
+
     /// How many were dropped for `reason`.
     pub fn count(&self, reason: &str) -> u64 {
         self.counts.get(reason).copied().unwrap_or(0)
@@ -90,5 +100,9 @@ mod tests {
         assert_eq!(d.count("decode"), 1);
         assert_eq!(d.count("other"), 0);
         assert_eq!(d.summary(), "decode=1, stale=3");
+        d.drop_n("lost", 5, "a gap");
+        d.drop_n("lost", 0, "nothing");
+        assert_eq!(d.count("lost"), 5);
+        assert_eq!(d.counts().get("lost"), Some(&5));
     }
 }

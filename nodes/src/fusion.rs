@@ -38,13 +38,42 @@
 //!   detections with the previous objects' predicted positions (`track_gate_m`,
 //!   `track_max_missed`; time going back resets it).
 //! - An input with nothing for 5 s is named in the log with its type and QoS
-//!   ([`InputWatch`]).
+//!   ([`InputWatch`]) and in `/diagnostics`; the ego's own features are watched as
+//!   an input of their own ([`ego_features_input`]), the main one (`ERROR` when
+//!   silent), since the peers' may keep coming while they stop.
 //! - **Diagnostics** ([`crate::diagnostics`]): `/diagnostics` once a second (the
 //!   features are the main input; the peer selection's drops are expected), with
 //!   `peers_fused_last_step` and `peers_known`; each step's time on
 //!   `processing_time_topic`.
 //! - Bad input (an ego feature that does not decode, a feature of another model, an
 //!   invalid map) is dropped and counted; the node keeps running.
+//! - **Hostile input** (issue 14 item 1): what one peer can cost is bounded.
+//!   - A sample above the largest feature the link can carry
+//!     ([`feature::Expected::max_message_bytes`] for the model's history) is dropped
+//!     before it is decoded (`too_large`).
+//!   - On arrival, a feature of this node's model and communication must declare the
+//!     link's shape, and a payload no longer than its raw size compresses to at
+//!     worst ([`feature::check_expected`]): checked on the header, before anything
+//!     is allocated or decompressed, and before it can replace a buffered feature
+//!     (`decode`; a peer's failing LZ4 block is still only found when its step
+//!     decodes it).
+//!   - Per peer, at most `peer_features_per_step` features are taken between two of
+//!     the ego's features (`rate_limit`; the ego's own are not limited): counted in
+//!     steps, not wall time, so a replay at any rate is limited the same.
+//!   - At most `max_peers` peers are tracked (features and states); a new one beyond
+//!     is dropped (`peer_table_full`) unless it is one of `trusted_agents`, which
+//!     evicts the untrusted peer heard from least recently. A peer whose newest
+//!     feature (or state) is [`PEER_FORGET_NS`] older than the step is forgotten.
+//!   - Each step's peers are ranked trusted first, then by distance, and decoded in
+//!     that order only until the model's `fusion.max_agents` are filled, so fake
+//!     peers cannot evict an allow-listed one (`capacity`) and a flood costs no
+//!     decoding beyond them. With `trusted_agents` set, a step waits only for
+//!     trusted peers; it never waits for a peer last seen farther than
+//!     `comm_range_m` + [`WAIT_RANGE_MARGIN_M`].
+//!   - A gap in an agent's `sequence` (queue overflow: a keep-last subscriber queue
+//!     that filled up and dropped its oldest samples, or loss on the network) is
+//!     counted as that many drops (`lost`); a sequence that goes back or jumps by
+//!     more than [`MAX_SEQUENCE_GAP`] is taken as a restart.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -84,6 +113,31 @@ pub const PEER_WAIT: Duration = Duration::from_secs(1);
 
 /// Features kept per peer.
 const PEER_BUFFER: usize = 4;
+
+/// A peer with nothing newer than this before the step (stamps, ns) is forgotten.
+pub const PEER_FORGET_NS: i64 = 10_000_000_000;
+
+/// A step does not wait for a peer last seen farther than `comm_range_m` plus this
+/// (m): what a vehicle may cover between two steps, with room to spare.
+pub const WAIT_RANGE_MARGIN_M: f64 = 25.0;
+
+/// A larger jump in a peer's `sequence` is a restart, not a loss.
+pub const MAX_SEQUENCE_GAP: u32 = 1000;
+
+/// Per agent: its last sequence number and what is left of its rate budget.
+#[derive(Debug, Clone, Copy)]
+struct PeerMeta {
+    last_sequence: Option<u32>,
+    budget: u32,
+    /// When it was last heard from (the node's arrival counter).
+    heard: u64,
+}
+
+/// How the fusion node's log and `/diagnostics` name the ego's own features, an
+/// input of their own in its [`InputWatch`]: `/v2x/bev_features from cav1`.
+pub fn ego_features_input(features_topic: &str, ego: &str) -> String {
+    format!("{features_topic} from {ego}")
+}
 
 /// Resolves the topic parameters of a fusion node in its namespace.
 ///
@@ -195,6 +249,12 @@ pub struct FusionNode<'r> {
     markers: TypedPublisher<MarkerArray>,
     peers: BTreeMap<String, VecDeque<Received>>,
     peer_states: BTreeMap<String, AgentState>,
+    /// Sequence and rate budget per agent (the ego included).
+    meta: BTreeMap<String, PeerMeta>,
+    /// Arrivals so far (orders [`PeerMeta::heard`]).
+    arrivals: u64,
+    /// What a feature of this node's model and communication must declare.
+    expected: feature::Expected,
     map: Option<Vec<MapPolyline>>,
     pending: Option<(Received, Instant)>,
     last_ego_ns: Option<i64>,
@@ -204,8 +264,8 @@ pub struct FusionNode<'r> {
     tally: BTreeMap<(String, &'static str), u64>,
     warm: bool,
     watch: InputWatch,
-    /// Features, states, map in [`FusionNode::watch`].
-    watched: [InputId; 3],
+    /// Features, states, map, the ego's own features in [`FusionNode::watch`].
+    watched: [InputId; 4],
     diag: Diagnostics,
     /// Stable object ids.
     tracker: Tracker,
@@ -228,7 +288,22 @@ impl<'r> FusionNode<'r> {
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
         let (in_qos, map_qos) = (Qos::reliable(32), Qos::transient_local());
-        let features = transport.subscriber::<BevFeature>(&p.features_topic, &in_qos)?;
+        let mut features = transport.subscriber::<BevFeature>(&p.features_topic, &in_qos)?;
+        let (c, h, w) = runtime.link_shape();
+        let history = runtime.cfg().temporal.history_frames.max(1) as u32;
+        let link = |max_frames| feature::Expected {
+            channels: c as u32,
+            height: h as u32,
+            width: w as u32,
+            max_frames,
+        };
+        // The wire bound admits both communications (the other kind is dropped by
+        // name, `communication`); the shape check is this node's.
+        features.set_max_bytes(link(history).max_message_bytes());
+        let expected = link(match p.communication {
+            Communication::OneStep => 1,
+            Communication::MultiStep => history,
+        });
         let states = transport.subscriber::<AgentState>(&p.states_topic, &in_qos)?;
         let map_sub = transport.subscriber::<VectorMap>(&p.map_topic, &map_qos)?;
         let now = Instant::now();
@@ -247,6 +322,18 @@ impl<'r> FusionNode<'r> {
                 VectorMap::TYPE_NAME,
                 &map_qos,
                 "fusing without a map meanwhile",
+                now,
+            ),
+            // The peers' features may keep coming while the ego's stop: nothing is
+            // fused then, so the ego's own are the main input.
+            watch.add(
+                &ego_features_input(&p.features_topic, &p.agent_id),
+                BevFeature::TYPE_NAME,
+                &in_qos,
+                &format!(
+                    "nothing is fused without the ego's own features (is {}'s agent node running?)",
+                    p.agent_id
+                ),
                 now,
             ),
         ];
@@ -280,6 +367,9 @@ impl<'r> FusionNode<'r> {
             markers,
             peers: BTreeMap::new(),
             peer_states: BTreeMap::new(),
+            meta: BTreeMap::new(),
+            arrivals: 0,
+            expected,
             map: None,
             pending: None,
             last_ego_ns: None,
@@ -381,6 +471,7 @@ impl<'r> FusionNode<'r> {
             Ok(Some(m)) => got.push(m),
             Ok(None) => {}
             Err(e @ TransportError::Decode { .. }) => drops.drop("bad_feature", e),
+            Err(e @ TransportError::TooLarge { .. }) => drops.drop("too_large", e),
             Err(e) => drops.drop("transport", e),
         }
         drain(
@@ -388,6 +479,7 @@ impl<'r> FusionNode<'r> {
             |m| got.push(m),
             |e| match e {
                 TransportError::Decode { .. } => drops.drop("bad_feature", e),
+                TransportError::TooLarge { .. } => drops.drop("too_large", e),
                 _ => drops.drop("transport", e),
             },
         );
@@ -413,8 +505,16 @@ impl<'r> FusionNode<'r> {
     /// Publishes the `/diagnostics` status now ([`FusionNode::spin_once`] does once a
     /// second), and returns it.
     pub fn publish_diagnostics(&mut self) -> v2xpnp_msgs::diagnostic_msgs::DiagnosticStatus {
+        self.publish_diagnostics_at(Instant::now())
+    }
+
+    /// [`FusionNode::publish_diagnostics`] as at `now` (tests look ahead of the
+    /// wall clock: an input silent for 5 s without waiting 5 s).
+    pub fn publish_diagnostics_at(
+        &mut self,
+        now: Instant,
+    ) -> v2xpnp_msgs::diagnostic_msgs::DiagnosticStatus {
         const PEER_SELECTION: &[&str] = &["mode", "stale", "future", "out_of_range", "capacity"];
-        let now = Instant::now();
         let fused = self.last.as_ref().map_or(&[][..], |r| &r.fused[..]);
         let mut known: Vec<&str> = self
             .peers
@@ -433,7 +533,7 @@ impl<'r> FusionNode<'r> {
         ];
         let inputs = diagnostics::Inputs {
             watch: &self.watch,
-            main: self.watched[0],
+            main: self.watched[3],
             drops: &self.drops,
             expected: PEER_SELECTION,
         };
@@ -473,6 +573,7 @@ impl<'r> FusionNode<'r> {
         tracing::warn!("{}: {why}: forgetting every feature", self.p.agent_id);
         self.peers.clear();
         self.peer_states.clear();
+        self.meta.clear();
         self.pending = None;
         self.last_ego_ns = None;
         self.warm = false;
@@ -501,6 +602,20 @@ impl<'r> FusionNode<'r> {
                 self.drops.drop(
                     "bad_state",
                     format!("AgentState of {:?}: no id or a non-finite pose", s.agent_id),
+                );
+                continue;
+            }
+            if !self.peer_states.contains_key(&s.agent_id)
+                && self.peer_states.len() >= self.p.max_peers as usize
+                && !self.is_trusted(&s.agent_id)
+            {
+                self.drops.drop(
+                    "peer_table_full",
+                    format!(
+                        "AgentState of {:?}: {} agents' states are tracked already (max_peers)",
+                        s.agent_id,
+                        self.peer_states.len()
+                    ),
                 );
                 continue;
             }
@@ -557,6 +672,60 @@ impl<'r> FusionNode<'r> {
             return;
         }
         if id == self.p.agent_id {
+            self.watch.seen(self.watched[3], 1, Instant::now());
+        }
+        // Bounded decoding: the declared sizes against the link's, on the header,
+        // before the feature can open a step or replace a buffered one. A feature of
+        // another model or communication is dropped by name when a step takes it.
+        if r.msg.model_id == self.runtime.model_id
+            && r.msg.communication == self.p.communication.code()
+        {
+            if let Err(e) = feature::check_expected(&r.msg, &self.expected) {
+                self.drops
+                    .drop("decode", format!("{id} at {stamp} ns, on arrival: {e}"));
+                return;
+            }
+        }
+        let is_ego = id == self.p.agent_id;
+        if !is_ego && !self.peers.contains_key(&id) && !self.admit_peer(&id, stamp) {
+            return;
+        }
+        self.arrivals += 1;
+        let per_step = self.p.peer_features_per_step;
+        let meta = self.meta.entry(id.clone()).or_insert(PeerMeta {
+            last_sequence: None,
+            budget: per_step,
+            heard: 0,
+        });
+        meta.heard = self.arrivals;
+        let seq = r.msg.sequence;
+        if let Some(last) = meta.last_sequence.replace(seq) {
+            let gap = seq.wrapping_sub(last).wrapping_sub(1);
+            if gap > 0 && gap <= MAX_SEQUENCE_GAP {
+                self.drops.drop_n(
+                    "lost",
+                    u64::from(gap),
+                    format!(
+                        "{id}: sequence {seq} after {last}: {gap} features never arrived \
+                         (a subscriber queue overflowed or the network lost them)"
+                    ),
+                );
+            }
+        }
+        if !is_ego && per_step > 0 {
+            if meta.budget == 0 {
+                self.drops.drop(
+                    "rate_limit",
+                    format!(
+                        "{id} at {stamp} ns: more than {per_step} features since the ego's \
+                         last (peer_features_per_step)"
+                    ),
+                );
+                return;
+            }
+            meta.budget -= 1;
+        }
+        if is_ego {
             if let Some(last) = self.last_ego_ns {
                 if stamp < last - JUMP_BACK_NS {
                     self.reset(&format!(
@@ -572,6 +741,10 @@ impl<'r> FusionNode<'r> {
                 }
             }
             self.last_ego_ns = Some(stamp);
+            let per_step = self.p.peer_features_per_step;
+            for m in self.meta.values_mut() {
+                m.budget = per_step;
+            }
             if self.pending.is_some() {
                 self.fuse_pending();
             }
@@ -592,6 +765,60 @@ impl<'r> FusionNode<'r> {
         }
     }
 
+    fn is_trusted(&self, id: &str) -> bool {
+        self.p.trusted_agents.iter().any(|t| t == id)
+    }
+
+    /// Whether a peer not tracked yet may be: there is room under `max_peers`, or it
+    /// is trusted and an untrusted peer (the one heard from least recently) makes
+    /// room. Drops it (`peer_table_full`) otherwise.
+    fn admit_peer(&mut self, id: &str, stamp: i64) -> bool {
+        let max = self.p.max_peers as usize;
+        if self.peers.len() < max {
+            return true;
+        }
+        if self.is_trusted(id) {
+            let victim = self
+                .peers
+                .keys()
+                .filter(|k| !self.is_trusted(k))
+                .min_by_key(|k| self.meta.get(*k).map_or(0, |m| m.heard))
+                .cloned();
+            if let Some(v) = victim {
+                tracing::info!(
+                    "{}: trusted peer {id} evicts untrusted {v} from the full peer table",
+                    self.p.agent_id
+                );
+                self.peers.remove(&v);
+                self.meta.remove(&v);
+                return true;
+            }
+        }
+        self.drops.drop(
+            "peer_table_full",
+            format!(
+                "{id} at {stamp} ns: {} peers are tracked already (max_peers)",
+                self.peers.len()
+            ),
+        );
+        false
+    }
+
+    /// Forgets the peers with nothing from the last [`PEER_FORGET_NS`] before `t`.
+    fn forget_silent_peers(&mut self, t: i64) {
+        let horizon = t.saturating_sub(PEER_FORGET_NS);
+        self.peers.retain(|_, b| {
+            b.back()
+                .is_some_and(|r| r.msg.header.stamp.as_nanos() >= horizon)
+        });
+        self.peer_states
+            .retain(|_, s| s.header.stamp.as_nanos() >= horizon);
+        let me = &self.p.agent_id;
+        let (peers, states) = (&self.peers, &self.peer_states);
+        self.meta
+            .retain(|id, _| id == me || peers.contains_key(id) || states.contains_key(id));
+    }
+
     fn max_delay_ns(&self) -> i64 {
         (self.p.max_delay_secs * 1e9).round() as i64
     }
@@ -610,11 +837,27 @@ impl<'r> FusionNode<'r> {
             return false;
         }
         let max_delay = self.max_delay_ns();
+        let ego_pose = Pose2::of_pose(&ego.msg.pose);
+        let wait_range = self.p.comm_range_m + WAIT_RANGE_MARGIN_M;
+        let only_trusted = !self.p.trusted_agents.is_empty();
         let mut ids: Vec<&String> = self.peers.keys().chain(self.peer_states.keys()).collect();
         ids.sort();
         ids.dedup();
         for id in ids {
-            if *id == self.p.agent_id {
+            if *id == self.p.agent_id || (only_trusted && !self.is_trusted(id)) {
+                continue;
+            }
+            let last_pose = self
+                .peers
+                .get(id)
+                .and_then(|b| b.back())
+                .map(|b| &b.msg.pose)
+                .or(self.peer_states.get(id).map(|s| &s.pose));
+            let far = |p: &v2xpnp_msgs::geometry_msgs::Pose| {
+                let d = ego_pose.distance(&Pose2::of_pose(p));
+                d.is_nan() || d > wait_range
+            };
+            if last_pose.is_some_and(far) {
                 continue;
             }
             let newest = self
@@ -653,6 +896,7 @@ impl<'r> FusionNode<'r> {
         };
         let t = ego.msg.header.stamp.as_nanos();
         let t0 = Instant::now();
+        self.forget_silent_peers(t);
         let me = self.p.agent_id.clone();
         if ego.msg.model_id != self.runtime.model_id {
             self.drops.drop(
@@ -690,7 +934,8 @@ impl<'r> FusionNode<'r> {
             receive_ns: ego.receive_ns,
             ..Default::default()
         };
-        let mut candidates: Vec<(f64, String, LinkInput)> = Vec::new();
+        // (untrusted, distance, id, feature): decoded in this order further down.
+        let mut ranked: Vec<(bool, f64, &String, &BevFeature)> = Vec::new();
         let mut dropped: Vec<(String, &'static str, String)> = Vec::new();
         for (id, buf) in &self.peers {
             let Some(r) = buf
@@ -779,28 +1024,38 @@ impl<'r> FusionNode<'r> {
                 ));
                 continue;
             }
+            ranked.push((!self.is_trusted(id), d, id, m));
+        }
+        // Trusted peers first, then the nearest; decoded only until the model's
+        // agents are filled (a peer that fails to decode makes room for the next).
+        ranked.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(b.2)));
+        let capacity = self.runtime.cfg().fusion.max_agents.saturating_sub(1);
+        let mut candidates: Vec<(String, LinkInput)> = Vec::new();
+        for (untrusted, d, id, m) in ranked {
+            if candidates.len() >= capacity {
+                let whom = if untrusted { "" } else { "trusted " };
+                dropped.push((
+                    id.clone(),
+                    "capacity",
+                    format!(
+                        "{whom}peer {d:.1} m away, beyond the {capacity} peers the model fuses \
+                         (trusted first, then the nearest)"
+                    ),
+                ));
+                continue;
+            }
             match self.decode_link(m) {
-                Ok(f) => candidates.push((d, id.clone(), f)),
+                Ok(f) => candidates.push((id.clone(), f)),
                 Err(e) => dropped.push((id.clone(), "decode", e)),
             }
         }
-        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let capacity = self.runtime.cfg().fusion.max_agents.saturating_sub(1);
-        for (d, id, _) in candidates.iter().skip(capacity) {
-            dropped.push((
-                id.clone(),
-                "capacity",
-                format!("{d:.1} m away, beyond the {capacity} nearest peers the model fuses"),
-            ));
-        }
-        candidates.truncate(capacity);
         for (id, reason, detail) in &dropped {
             self.drops
                 .drop(reason, format!("{id} at step {t} ns: {detail}"));
             report.dropped.push((id.clone(), reason));
         }
         let mut agents = vec![ego_feature];
-        for (_, id, a) in candidates {
+        for (id, a) in candidates {
             report.fused.push(id);
             agents.push(a);
         }
@@ -988,6 +1243,15 @@ pub struct FusionNodeParams {
     /// Detections scoring below this are not published (0: every detection the
     /// model keeps, above its configuration's `post.score_threshold`).
     pub min_score: f64,
+    /// Peers fused before any other (nearer) one, never evicted from the peer table,
+    /// and, when set, the only peers a step waits for (agent ids; empty: none).
+    pub trusted_agents: Vec<String>,
+    /// Most peers tracked at once (features and states alike); a new one beyond is
+    /// dropped (`peer_table_full`) unless it is trusted.
+    pub max_peers: u32,
+    /// Most features taken from one peer between two of the ego's features; more
+    /// are dropped (`rate_limit`). 0: no limit.
+    pub peer_features_per_step: u32,
 }
 
 impl Default for FusionNodeParams {
@@ -1015,6 +1279,9 @@ impl Default for FusionNodeParams {
             track_gate_m: 2.5,
             track_max_missed: 2,
             min_score: 0.0,
+            trusted_agents: Vec::new(),
+            max_peers: 32,
+            peer_features_per_step: 4,
         }
     }
 }
@@ -1096,6 +1363,14 @@ impl FusionNodeParams {
         check(!self.model_config.is_empty(), node, || {
             "`model_config` must be set".into()
         })?;
+        check(self.max_peers >= 1, node, || {
+            "`max_peers` must be >= 1, got 0".into()
+        })?;
+        check(
+            !self.trusted_agents.iter().any(|a| a.is_empty()),
+            node,
+            || "`trusted_agents` holds an empty id".into(),
+        )?;
         check(
             self.step_budget_ms.is_finite() && self.step_budget_ms > 0.0,
             node,
@@ -1107,7 +1382,9 @@ impl FusionNodeParams {
 
 /// Decodes `msg` into what the fusion of `communication` takes through `runtime`'s
 /// link (the caller checked that `msg` is of that communication): the fusion node's
-/// decoder, also the demo's for recorded features.
+/// decoder, also the demo's for recorded features. The declared sizes are checked
+/// against the link's before anything is allocated or decompressed
+/// ([`feature::decode_expecting`]).
 ///
 /// # Errors
 ///
@@ -1117,19 +1394,17 @@ pub fn decode_link(
     communication: Communication,
     msg: &BevFeature,
 ) -> std::result::Result<LinkInput, String> {
-    let map = feature::decode(msg).map_err(|e| e.to_string())?;
     let (c, h, w) = runtime.link_shape();
-    let got = (
-        i64::from(map.shape.channels),
-        i64::from(map.shape.height),
-        i64::from(map.shape.width),
-    );
-    if got != (c, h, w) {
-        return Err(format!(
-            "maps of {} x {} x {}, the link carries {c} x {h} x {w}",
-            got.0, got.1, got.2
-        ));
-    }
+    let expected = feature::Expected {
+        channels: c as u32,
+        height: h as u32,
+        width: w as u32,
+        max_frames: match communication {
+            Communication::OneStep => 1,
+            Communication::MultiStep => runtime.cfg().temporal.history_frames.max(1) as u32,
+        },
+    };
+    let map = feature::decode_expecting(msg, &expected).map_err(|e| e.to_string())?;
     let frames = i64::from(map.shape.frames);
     let values = Tensor::f_from_slice(&map.values)
         .and_then(|t| t.f_view([frames, c, h, w]))

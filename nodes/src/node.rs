@@ -269,7 +269,7 @@ pub fn shutdown_flag() -> Result<Arc<AtomicBool>> {
 }
 
 /// Takes every message waiting on `sub`, handing each to `f`; a sample that does
-/// not decode is dropped through `on_bad` (the subscription goes on).
+/// not decode or is too large is dropped through `on_bad` (the subscription goes on).
 pub(crate) fn drain<T: v2xpnp_msgs::RosMessage>(
     sub: &mut TypedSubscriber<T>,
     mut f: impl FnMut(transport::Received<T>),
@@ -279,7 +279,9 @@ pub(crate) fn drain<T: v2xpnp_msgs::RosMessage>(
         match sub.try_recv() {
             Ok(Some(m)) => f(m),
             Ok(None) => return,
-            Err(e @ TransportError::Decode { .. }) => on_bad(&e),
+            Err(e @ (TransportError::Decode { .. } | TransportError::TooLarge { .. })) => {
+                on_bad(&e)
+            }
             Err(e) => {
                 on_bad(&e);
                 return;

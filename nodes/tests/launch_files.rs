@@ -199,6 +199,9 @@ fn check_fusion(
         track_gate_m: 2.5,
         track_max_missed: 2,
         min_score: 0.0,
+        trusted_agents: Vec::new(),
+        max_peers: 32,
+        peer_features_per_step: 4,
     };
     assert_eq!(params.node, want);
     assert_eq!(

@@ -73,6 +73,19 @@ pub enum TransportError {
         /// The CDR error.
         source: CdrError,
     },
+    /// A received sample is larger than the subscriber takes
+    /// ([`TypedSubscriber::set_max_bytes`]); it is consumed without being decoded.
+    #[error("{topic}: dropped a sample of {bytes} bytes, above the {limit} bytes a {type_name} may have here")]
+    TooLarge {
+        /// Topic.
+        topic: String,
+        /// The subscriber's type.
+        type_name: &'static str,
+        /// The sample's size.
+        bytes: usize,
+        /// The subscriber's limit.
+        limit: usize,
+    },
     /// A message cannot be encoded.
     #[error("{topic}: cannot encode the message: {source}")]
     Encode {
@@ -409,6 +422,7 @@ impl<T: RosMessage> TypedPublisher<T> {
 #[derive(Debug)]
 pub struct TypedSubscriber<T> {
     inner: Box<dyn Subscriber>,
+    max_bytes: Option<usize>,
     _type: PhantomData<fn() -> T>,
 }
 
@@ -417,23 +431,42 @@ impl<T: RosMessage> TypedSubscriber<T> {
     pub fn new(inner: Box<dyn Subscriber>) -> Self {
         Self {
             inner,
+            max_bytes: None,
             _type: PhantomData,
         }
+    }
+    /// Refuses samples larger than `limit` bytes (CDR with its header) before
+    /// decoding them: [`TypedSubscriber::try_recv`] consumes such a sample and returns
+    /// [`TransportError::TooLarge`]. A receiver that knows how large its input can be
+    /// (the fusion node: the link's feature size) so bounds what one sample costs.
+    pub fn set_max_bytes(&mut self, limit: usize) {
+        self.max_bytes = Some(limit);
     }
     /// The next message if one is there; never blocks.
     pub fn try_recv(&mut self) -> Result<Option<Received<T>>> {
         let mut decoded = None;
+        let max_bytes = self.max_bytes.unwrap_or(usize::MAX);
         let got = self.inner.try_recv_with(&mut |bytes, info| {
-            decoded = Some((cdr::decode::<T>(bytes), *info));
+            decoded = Some(if bytes.len() > max_bytes {
+                (Err(bytes.len()), *info)
+            } else {
+                (Ok(cdr::decode::<T>(bytes)), *info)
+            });
         })?;
         debug_assert_eq!(got, decoded.is_some());
         match decoded {
             None => Ok(None),
-            Some((Ok(msg), info)) => Ok(Some(Received { msg, info })),
-            Some((Err(source), _)) => Err(TransportError::Decode {
+            Some((Ok(Ok(msg)), info)) => Ok(Some(Received { msg, info })),
+            Some((Ok(Err(source)), _)) => Err(TransportError::Decode {
                 topic: self.inner.topic().to_string(),
                 type_name: T::TYPE_NAME,
                 source,
+            }),
+            Some((Err(bytes), _)) => Err(TransportError::TooLarge {
+                topic: self.inner.topic().to_string(),
+                type_name: T::TYPE_NAME,
+                bytes,
+                limit: max_bytes,
             }),
         }
     }
