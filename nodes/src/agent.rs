@@ -8,17 +8,25 @@
 //!   `/tf_static` (transient-local) and `/tf` (the cloud's frame into `base_frame`,
 //!   through any chain of frames: [`TfBuffer`]).
 //! - **Steps** (`step_hz`, 2 Hz): aligned to cloud stamps on the grid of multiples of
-//!   the step period (so that every agent steps at the same stamps): a cloud whose
-//!   stamp is at least the next grid point minus [`TRIGGER_TOLERANCE`] of a period
-//!   triggers a step; other clouds are only counted (not decoded). A step moves the
+//!   the step period (so that every agent steps at the same stamps): the first cloud
+//!   from [`TRIGGER_TOLERANCE`] of a period before the next grid point to
+//!   [`STEP_LATE_TOLERANCE`] after it is the step's cloud; other clouds are only
+//!   counted (not decoded). Nothing can shift the grid: a step cloud that is
+//!   dropped (any reason below) skips its step, and so does a grid point without a
+//!   cloud in its window (`no_step_cloud`, counted when the next cloud comes);
+//!   either way the next step is the next grid point ([`AgentStats::skipped`]). A
+//!   step moves the
 //!   cloud into the agent's model frame (`Pose2::model_frame(map_from_base)`, points
 //!   through `map_from_base * base_from_sensor`, exactly as training does), with
 //!   intensities scaled by `intensity_max` onto [0, 1] ([`scale_intensity`]), encodes
-//!   it ([`Runtime::encode_frame`]), keeps it in the [`History`], fuses the last
+//!   it ([`Runtime::encode_frame`]), keeps it in the [`History`] when its map is
+//!   finite (else `non_finite_feature`: one bad frame would poison the steps it is a
+//!   slot of), fuses the last
 //!   `history_frames` slots a period apart (tolerance a quarter period), and
 //!   publishes an `AgentState` and then the `BevFeature` (F16, LZ4; pose = the model
 //!   frame; frame `base_frame`; `model_id` from the runtime; `sequence` +1 per
-//!   feature). What the feature carries is `communication`: `one_step` (the
+//!   feature; a non-finite feature is not sent: `non_finite_feature`). What the
+//!   feature carries is `communication`: `one_step` (the
 //!   default) one map, the slots fused by [`Runtime::agent_feature`];
 //!   `multi_step` one map per present slot, oldest first, each frame's own
 //!   [`Runtime::frame_message`], with its stamp and model frame in `frame_stamps`
@@ -34,12 +42,20 @@
 //!   `malformed_cloud`, `no_finite_points`, `no_tf_static` (no transform from the
 //!   cloud's frame to `base_frame`: the frame is unknown or not connected),
 //!   `no_odometry`, `no_tf` (no `map_frame -> base_frame` transform brackets the
-//!   stamp), `time_backwards`, `bad_odometry`, `bad_tf`, `inference`,
-//!   `feature_encode`, `publish`. A cloud more than [`JUMP_BACK_NS`] older than the
-//!   last one (a bag that loops, a restarted player), or `/clock` jumping back as
-//!   much, clears the history and the step grid instead.
+//!   stamp), `no_step_cloud`, `non_finite_feature`, `time_backwards`,
+//!   `bad_odometry`, `bad_tf`, `wrong_frame` (an odometry whose `frame_id` is not
+//!   `map_frame` or whose `child_frame_id` is not `base_frame`; a `/tf` transform
+//!   onto a frame that `/tf_static` fixes), `time_jump`, `inference`,
+//!   `feature_encode`, `publish`.
+//! - **Stamps that jump** (`v2xpnp_vocab::jump::JumpGate`): a cloud or an odometry
+//!   more than [`JUMP_BACK_NS`] before or [`JUMP_AHEAD_NS`] after the newest, or a
+//!   `/tf` sample beyond its edge's bounds (`v2xpnp_vocab::tf::TfPush`), is dropped
+//!   as `time_jump`, so one wrong stamp evicts no good sample and shifts no grid;
+//!   when the next one confirms the jump (a bag that loops, a restarted player) the
+//!   series restarts, for clouds with the history and the step grid cleared.
+//!   `/clock` jumping back by more than [`JUMP_BACK_NS`] clears them at once.
 //! - **Silent inputs**: an input with nothing for 5 s is named in the log with its
-//!   type and QoS ([`InputWatch`]).
+//!   type and QoS ([`InputWatch`]) and in `/diagnostics` (`inputs_silent`).
 //! - **Diagnostics** ([`crate::diagnostics`]): `/diagnostics` once a second (the
 //!   clouds are the main input), the step's time on `processing_time_topic`.
 
@@ -64,7 +80,8 @@ use v2xpnp_msgs::RosMessage;
 use v2xpnp_ros::params::{NodeConfig, ParamsError};
 use v2xpnp_ros::{topics, Qos};
 use v2xpnp_vocab::geometry::{iso_of_pose, iso_of_transform, pose_of_iso};
-use v2xpnp_vocab::tf::{iso_of_xyz_rpy, TfBuffer};
+use v2xpnp_vocab::jump::{Gate, JumpGate};
+use v2xpnp_vocab::tf::{iso_of_xyz_rpy, TfBuffer, TfPush};
 use v2xpnp_vocab::{
     points_to_model, pose_at, wrap_angle, AgentType, Pose2, PoseLookup, POSE_TOLERANCE_NS,
 };
@@ -86,6 +103,18 @@ pub const ODOMETRY_TOLERANCE_NS: i64 = POSE_TOLERANCE_NS;
 
 /// A cloud this fraction of a period before the next step's grid point triggers it.
 pub const TRIGGER_TOLERANCE: f64 = 0.1;
+
+/// A step's cloud may come up to (not including) this fraction of a period after its
+/// grid point (a driver whose sweeps are not aligned to the grid); the first cloud
+/// after that window without one is counted as `no_step_cloud` and the step is
+/// skipped. At 2 Hz the window is [-50 ms, +100 ms): one sweep of a 10 Hz LiDAR
+/// whatever its phase, and within the fusion node's `STEP_MATCH_NS`.
+pub const STEP_LATE_TOLERANCE: f64 = 0.2;
+
+/// A cloud or odometry stamped more than this after the newest is a jump: held out
+/// until the next one confirms it (`v2xpnp_vocab::jump::JumpGate`), so one stamp
+/// far ahead cannot shift the grid or evict the good odometry (ns).
+pub const JUMP_AHEAD_NS: i64 = 1_000_000_000;
 
 /// Keep-last depth of the `points_qos: reliable` cloud subscription: 2 s of a 10 Hz
 /// LiDAR. A step (inference) can take longer than the 0.5 s a depth of 5 holds on a
@@ -172,8 +201,11 @@ pub struct AgentStats {
     pub clouds: u64,
     /// Features published.
     pub steps: u64,
-    /// History resets (time jumped back).
+    /// History resets (time jumped back, or a jump of the stamps confirmed).
     pub resets: u64,
+    /// Grid steps without a feature: the step's cloud was bad (dropped with its
+    /// reason) or none came (`no_step_cloud`).
+    pub skipped: u64,
 }
 
 #[derive(Debug)]
@@ -222,6 +254,8 @@ pub struct AgentNode<'r> {
     watch: InputWatch,
     watched: Watched,
     odom: VecDeque<(i64, Isometry3<f64>, Twist)>,
+    odom_gate: JumpGate,
+    cloud_gate: JumpGate,
     pending: Option<Pending>,
     history: History,
     last_cloud_ns: Option<i64>,
@@ -332,6 +366,8 @@ impl<'r> AgentNode<'r> {
             watch,
             watched,
             odom: VecDeque::new(),
+            odom_gate: JumpGate::new(JUMP_BACK_NS, JUMP_AHEAD_NS),
+            cloud_gate: JumpGate::new(JUMP_BACK_NS, JUMP_AHEAD_NS),
             pending: None,
             history: History::new(),
             last_cloud_ns: None,
@@ -473,6 +509,7 @@ impl<'r> AgentNode<'r> {
         self.history.clear();
         self.next_step_ns = None;
         self.last_cloud_ns = None;
+        self.cloud_gate.clear();
         self.pending = None;
         self.stats.resets += 1;
     }
@@ -523,6 +560,7 @@ impl<'r> AgentNode<'r> {
                 jump as f64 * 1e-9
             ));
             self.odom.clear();
+            self.odom_gate.clear();
             self.tree.clear_moving();
         }
     }
@@ -556,14 +594,48 @@ impl<'r> AgentNode<'r> {
                     self.p.agent_id
                 );
             }
-        } else {
-            self.tree
-                .push(parent, child, t.header.stamp.as_nanos(), iso);
+            return;
+        }
+        if let Some((p, _)) = self.static_edges.iter().find(|(_, c)| c == child) {
+            // tf2 gives each frame one parent: a /tf edge onto a frame /tf_static
+            // fixes would replace the mount the clouds are moved by.
+            self.drops.drop(
+                "wrong_frame",
+                format!("/tf {parent} -> {child}: {child} is fixed by /tf_static {p} -> {child}"),
+            );
+            return;
+        }
+        let stamp = t.header.stamp.as_nanos();
+        match self.tree.push(parent, child, stamp, iso) {
+            TfPush::Added { .. } => {}
+            TfPush::Held { newest_ns } => self.drops.drop(
+                "time_jump",
+                format!(
+                    "/tf {parent} -> {child} at {stamp} ns is {:+.3} s from the edge's newest: \
+                     held until the next sample confirms the jump",
+                    (stamp as f64 - newest_ns as f64) * 1e-9
+                ),
+            ),
+            TfPush::Restarted => tracing::warn!(
+                "{}: /tf {parent} -> {child} jumped to {stamp} ns: the edge restarts",
+                self.p.agent_id
+            ),
         }
     }
 
     fn on_odometry(&mut self, o: Odometry) {
         let t = o.header.stamp.as_nanos();
+        if o.header.frame_id != self.p.map_frame || o.child_frame_id != self.base_frame {
+            self.drops.drop(
+                "wrong_frame",
+                format!(
+                    "odometry at {t} ns is {:?} -> {:?}, expected {:?} -> {:?} (map_frame, \
+                     base_frame)",
+                    o.header.frame_id, o.child_frame_id, self.p.map_frame, self.base_frame
+                ),
+            );
+            return;
+        }
         let Some(iso) = iso_of_pose(&o.pose.pose) else {
             self.drops.drop(
                 "bad_odometry",
@@ -571,15 +643,34 @@ impl<'r> AgentNode<'r> {
             );
             return;
         };
-        if let Some(&(newest, _, _)) = self.odom.back() {
-            if t < newest - JUMP_BACK_NS {
-                self.odom.clear();
-            } else if t <= newest {
+        let newest = self.odom.back().map(|&(n, _, _)| n);
+        match self.odom_gate.check(newest, t) {
+            Gate::Take => {
+                if let Some(newest) = newest.filter(|&n| t <= n) {
+                    self.drops.drop(
+                        "time_backwards",
+                        format!("odometry at {t} ns is not newer than {newest} ns"),
+                    );
+                    return;
+                }
+            }
+            Gate::Held { newest_ns } => {
                 self.drops.drop(
-                    "time_backwards",
-                    format!("odometry at {t} ns is not newer than {newest} ns"),
+                    "time_jump",
+                    format!(
+                        "odometry at {t} ns is {:+.3} s from the newest: held until the next \
+                         one confirms the jump",
+                        (t as f64 - newest_ns as f64) * 1e-9
+                    ),
                 );
                 return;
+            }
+            Gate::Restart => {
+                tracing::warn!(
+                    "{}: odometry jumped to {t} ns: its samples restart",
+                    self.p.agent_id
+                );
+                self.odom.clear();
             }
         }
         self.odom.push_back((t, iso, o.twist.twist));
@@ -608,6 +699,17 @@ impl<'r> AgentNode<'r> {
         (self.period_ns as f64 * TRIGGER_TOLERANCE) as i64
     }
 
+    fn late_ns(&self) -> i64 {
+        ((self.period_ns as f64 * STEP_LATE_TOLERANCE) as i64).max(1)
+    }
+
+    /// The step at the current grid point is skipped: counted under `reason` (the
+    /// step cloud's drop reason, or `no_step_cloud`) and in [`AgentStats::skipped`].
+    fn skip(&mut self, reason: &'static str, detail: impl std::fmt::Display) {
+        self.stats.skipped += 1;
+        self.drops.drop(reason, detail);
+    }
+
     fn on_cloud(&mut self, cloud: PointCloud2, receive_ns: Option<u64>) {
         self.stats.clouds += 1;
         if self.pending.is_some() {
@@ -615,33 +717,67 @@ impl<'r> AgentNode<'r> {
             self.try_finish_pending(true);
         }
         let stamp = cloud.header.stamp.as_nanos();
-        if let Some(last) = self.last_cloud_ns {
-            if stamp < last - JUMP_BACK_NS {
-                self.reset(&format!(
-                    "cloud stamp jumped back by {:.3} s",
-                    (last - stamp) as f64 * 1e-9
-                ));
-            } else if stamp <= last {
+        match self.cloud_gate.check(self.last_cloud_ns, stamp) {
+            Gate::Take => {
+                if let Some(last) = self.last_cloud_ns.filter(|&l| stamp <= l) {
+                    self.drops.drop(
+                        "time_backwards",
+                        format!("cloud at {stamp} ns is not newer than the last ({last} ns)"),
+                    );
+                    return;
+                }
+            }
+            Gate::Held { newest_ns } => {
                 self.drops.drop(
-                    "time_backwards",
-                    format!("cloud at {stamp} ns is not newer than the last ({last} ns)"),
+                    "time_jump",
+                    format!(
+                        "cloud at {stamp} ns is {:+.3} s from the last: held until the next \
+                         cloud confirms the jump",
+                        (stamp as f64 - newest_ns as f64) * 1e-9
+                    ),
                 );
                 return;
             }
+            Gate::Restart => {
+                let last = self.last_cloud_ns.unwrap_or(stamp);
+                self.reset(&format!(
+                    "cloud stamps jumped by {:+.3} s",
+                    (stamp as f64 - last as f64) * 1e-9
+                ));
+            }
         }
         self.last_cloud_ns = Some(stamp);
-        let tol = self.tolerance_ns();
-        let target = match self.next_step_ns {
+        let (tol, late) = (self.tolerance_ns(), self.late_ns());
+        let mut target = match self.next_step_ns {
             Some(t) => t,
-            None => {
-                let t = self.ceil_grid(stamp - tol);
-                self.next_step_ns = Some(t);
-                t
-            }
+            None => self.ceil_grid(stamp - tol),
         };
+        if stamp >= target + late {
+            // No cloud came within the window of `target` (nor of the grid points
+            // after it, up to this cloud): each is skipped, the grid goes on.
+            let next = self.ceil_grid(stamp - tol);
+            let missed = (next - target) / self.period_ns;
+            for k in 0..missed {
+                let g = target + k * self.period_ns;
+                self.skip(
+                    "no_step_cloud",
+                    format!(
+                        "no cloud within [-{} ms, +{} ms) of the step at {g} ns (the next is at \
+                         {stamp} ns)",
+                        tol / 1_000_000,
+                        late / 1_000_000
+                    ),
+                );
+            }
+            target = next;
+        }
+        self.next_step_ns = Some(target);
         if stamp < target - tol {
             return; // between steps
         }
+        // This is the step's cloud: whatever becomes of it, the next step is the next
+        // grid point.
+        self.next_step_ns = Some(target + self.period_ns);
         let frame = if cloud.header.frame_id.is_empty() {
             self.default_sensor_frame.clone()
         } else {
@@ -650,7 +786,7 @@ impl<'r> AgentNode<'r> {
         let base_from_sensor = match self.tree.lookup(&self.base_frame, &frame, stamp) {
             Ok(l) => l.target_from_source,
             Err(e) => {
-                self.drops.drop(
+                self.skip(
                     "no_tf_static",
                     format!(
                         "cloud at {stamp} ns in frame {frame}: no /tf_static (or /tf) \
@@ -665,13 +801,12 @@ impl<'r> AgentNode<'r> {
         let points = match read_points(&cloud, &ReadOptions::default()) {
             Ok(p) => p,
             Err(e) => {
-                self.drops
-                    .drop("malformed_cloud", format!("cloud at {stamp} ns: {e}"));
+                self.skip("malformed_cloud", format!("cloud at {stamp} ns: {e}"));
                 return;
             }
         };
         if points.is_empty() {
-            self.drops.drop(
+            self.skip(
                 "no_finite_points",
                 format!(
                     "cloud at {stamp} ns has no finite point ({} x {})",
@@ -770,8 +905,7 @@ impl<'r> AgentNode<'r> {
             Lookup::NotYet => {}
             Lookup::Missing(reason, why) => {
                 self.pending = None;
-                self.drops
-                    .drop(reason, format!("cloud at {stamp} ns: {why}"));
+                self.skip(reason, format!("cloud at {stamp} ns: {why}"));
             }
             Lookup::Found(map_from_base, twist) => {
                 if let Some(p) = self.pending.take() {
@@ -799,7 +933,7 @@ impl<'r> AgentNode<'r> {
             &mut inten,
         );
         if xyz.is_empty() {
-            self.drops.drop(
+            self.skip(
                 "no_finite_points",
                 format!("cloud at {stamp} ns: no finite point in the model frame"),
             );
@@ -809,14 +943,29 @@ impl<'r> AgentNode<'r> {
         let frame_feature = match self.runtime.encode_frame(stamp, frame, &xyz, &inten) {
             Ok(f) => f,
             Err(e) => {
-                self.drops
-                    .drop("inference", format!("cloud at {stamp} ns: {e}"));
+                self.skip("inference", format!("cloud at {stamp} ns: {e}"));
                 return;
             }
         };
+        // Only finite frames enter the history: one bad frame would poison the
+        // steps it is a slot of.
+        match all_finite(&frame_feature.bev) {
+            Ok(true) => {}
+            Ok(false) => {
+                self.skip(
+                    "non_finite_feature",
+                    format!("cloud at {stamp} ns: its frame's BEV map is not finite"),
+                );
+                return;
+            }
+            Err(e) => {
+                self.skip("inference", format!("cloud at {stamp} ns: {e}"));
+                return;
+            }
+        }
         let keep = self.period_ns * (t_frames as i64 - 1) + self.period_ns / 2;
         if let Err(e) = self.history.push(frame_feature, keep) {
-            self.drops.drop("time_backwards", e);
+            self.skip("time_backwards", e);
             return;
         }
         let slots = self
@@ -825,11 +974,17 @@ impl<'r> AgentNode<'r> {
         let link = match link_maps(self.runtime, self.p.communication, &slots) {
             Ok(l) => l,
             Err(e) => {
-                self.drops
-                    .drop("inference", format!("step at {stamp} ns: {e}"));
+                self.skip("inference", format!("step at {stamp} ns: {e}"));
                 return;
             }
         };
+        if !link.values.iter().all(|v| v.is_finite()) {
+            self.skip(
+                "non_finite_feature",
+                format!("step at {stamp} ns: the feature to send is not finite"),
+            );
+            return;
+        }
         let t1 = Instant::now();
         let cfg = self.runtime.cfg();
         let (c, h, w) = self.runtime.link_shape();
@@ -861,8 +1016,7 @@ impl<'r> AgentNode<'r> {
             width: w as u32,
         };
         if let Err(e) = feature::encode(&mut msg, shape, &link.values, Dtype::F16, Codec::Lz4) {
-            self.drops
-                .drop("feature_encode", format!("step at {stamp} ns: {e}"));
+            self.skip("feature_encode", format!("step at {stamp} ns: {e}"));
             return;
         }
         let t2 = Instant::now();
@@ -878,13 +1032,12 @@ impl<'r> AgentNode<'r> {
             self.drops.drop("publish", e);
         }
         if let Err(e) = self.features.publish(&msg) {
-            self.drops.drop("publish", e);
+            self.skip("publish", e);
             return;
         }
         let t3 = Instant::now();
         self.sequence = self.sequence.wrapping_add(1);
         self.stats.steps += 1;
-        self.next_step_ns = Some(self.ceil_grid(stamp + self.period_ns - self.tolerance_ns()));
         self.last_timing = Some(AgentStepTiming {
             stamp_ns: stamp,
             receive_ns: p.receive_ns,
@@ -944,6 +1097,14 @@ fn link_maps(
             Ok(out)
         }
     }
+}
+
+/// Whether every value of `t` is finite.
+fn all_finite(t: &tch::Tensor) -> std::result::Result<bool, String> {
+    t.f_isfinite()
+        .and_then(|f| f.f_all())
+        .map_err(|e| e.to_string())
+        .and_then(|a| bool::try_from(&a).map_err(|e| e.to_string()))
 }
 
 /// A tensor's values as f32 on the CPU, row-major.
@@ -1253,6 +1414,18 @@ mod tests {
         let mut u16s = vec![65535.0, 6553.5];
         scale_intensity(&mut u16s, 65535.0);
         assert!((u16s[0] - 1.0).abs() < 1e-6 && (u16s[1] - 0.1).abs() < 1e-6);
+    }
+
+    #[test]
+    fn non_finite_maps_are_found() {
+        for (values, finite) in [
+            (vec![0.0f32, -3e38, 3e38], true),
+            (vec![1.0, f32::INFINITY], false),
+            (vec![f32::NAN, 0.0], false),
+        ] {
+            let t = tch::Tensor::from_slice(&values).reshape([1, 1, 1, -1]);
+            assert_eq!(all_finite(&t), Ok(finite), "{values:?}");
+        }
     }
 
     #[test]

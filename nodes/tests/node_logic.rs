@@ -759,11 +759,11 @@ fn the_agent_drops_bad_input_with_a_reason_and_goes_on() {
     assert_eq!(node.drops().count("no_tf_static"), 1);
     tf.publish(&tf_static(std::slice::from_ref(&a))).unwrap();
 
-    // A cloud without a z field, then one of NaNs only: the grid point stays open.
-    let mut no_z = cloud("cav1", T0 + 1, 0);
+    // A step cloud without a z field, then one of NaNs only: each skips its step.
+    let mut no_z = cloud("cav1", T0 + STEP, 0);
     no_z.fields.retain(|f| f.name != "z");
     clouds.publish(&no_z).unwrap();
-    let mut nans = cloud("cav1", T0 + 2, 0);
+    let mut nans = cloud("cav1", T0 + 2 * STEP, 0);
     let nan = f32::NAN.to_le_bytes();
     let step = nans.point_step as usize;
     for p in nans.data.chunks_mut(step) {
@@ -774,18 +774,35 @@ fn the_agent_drops_bad_input_with_a_reason_and_goes_on() {
     assert_eq!(node.drops().count("malformed_cloud"), 1);
     assert_eq!(node.drops().count("no_finite_points"), 1);
 
-    // A cloud 300 ms after the last odometry (none closer comes): no odometry.
-    clouds.publish(&cloud("cav1", T0 + 300_000_000, 0)).unwrap();
+    // A step cloud 300 ms after the last odometry (none closer comes): no odometry.
+    clouds.publish(&cloud("cav1", T0 + 3 * STEP, 0)).unwrap();
     spin(&mut node);
-    // ... decided when the next cloud arrives: with odometry this time.
-    odom.publish(&odometry(&a, T0 + 500_000_000, 1)).unwrap();
-    clouds.publish(&cloud("cav1", T0 + 500_000_000, 1)).unwrap();
-    assert_eq!(spin(&mut node), 1, "the step at 0.5 s");
+    // ... decided when the next cloud arrives, at the next grid point: with
+    // odometry this time.
+    // (Odometry 2 s after the last: held until the next one confirms the jump.)
+    odom.publish(&odometry(&a, T0 + 4 * STEP - 1, 1)).unwrap();
+    odom.publish(&odometry(&a, T0 + 4 * STEP, 1)).unwrap();
+    clouds.publish(&cloud("cav1", T0 + 4 * STEP, 1)).unwrap();
+    assert_eq!(spin(&mut node), 1, "the step at 2 s");
     assert_eq!(node.drops().count("no_odometry"), 1);
-    // Time going backwards a little: dropped; a lot (a bag loop): a reset, then steps.
-    clouds.publish(&cloud("cav1", T0 + 400_000_000, 1)).unwrap();
+    assert_eq!(node.stats().skipped, 4, "0, 0.5, 1 and 1.5 s");
+    // Time going backwards a little: dropped; a lot (a bag loop): held until the next
+    // cloud confirms it, then a reset, then steps.
+    clouds
+        .publish(&cloud("cav1", T0 + 4 * STEP - 1, 1))
+        .unwrap();
     spin(&mut node);
     assert_eq!(node.drops().count("time_backwards"), 1);
+    odom.publish(&odometry(&a, T0 - 5 * STEP - 1, 1)).unwrap();
+    clouds
+        .publish(&cloud("cav1", T0 - 5 * STEP - 1, 1))
+        .unwrap();
+    assert_eq!(spin(&mut node), 0, "one cloud 4.5 s back is held");
+    assert_eq!(
+        node.drops().count("time_jump"),
+        3,
+        "the cloud and two odometry"
+    );
     odom.publish(&odometry(&a, T0 - 5 * STEP, 1)).unwrap();
     clouds.publish(&cloud("cav1", T0 - 5 * STEP, 1)).unwrap();
     assert_eq!(spin(&mut node), 1, "stepped right after the jump back");
@@ -1029,16 +1046,24 @@ fn a_cloud_in_an_unknown_frame_is_dropped_with_a_reason_and_later_ones_step() {
     assert_eq!(s.spin(), 0);
     assert_eq!(s.node.drops().count("no_tf_static"), 1);
     s.clouds
-        .publish(&cloud_in("velodyne", T0 + 1, 0, 255.0))
+        .publish(&cloud_in("velodyne", T0 + STEP, 0, 255.0))
         .unwrap();
     assert_eq!(s.spin(), 0);
     assert_eq!(s.node.drops().count("no_tf_static"), 2);
+    // A good cloud right after a bad step cloud belongs to no step.
     s.clouds
-        .publish(&cloud_in("os_sensor", T0 + 2, 0, 255.0))
+        .publish(&cloud_in("os_sensor", T0 + STEP + 1, 0, 255.0))
         .unwrap();
-    assert_eq!(s.spin(), 1, "the grid point stayed open");
+    assert_eq!(s.spin(), 0, "the bad cloud's step is skipped");
+    s.clouds
+        .publish(&cloud_in("os_sensor", T0 + 2 * STEP, 0, 255.0))
+        .unwrap();
+    assert_eq!(s.spin(), 1, "the next grid point steps");
     assert_eq!(s.node.drops().summary(), "no_tf_static=2");
-    assert_eq!(World::all(&mut s.features).len(), 1);
+    assert_eq!(s.node.stats().skipped, 2);
+    let f = World::all(&mut s.features);
+    assert_eq!(f.len(), 1);
+    assert_eq!(f[0].header.stamp.as_nanos(), T0 + 2 * STEP);
 }
 
 fn cav_tf_params(timeout_secs: f64) -> AgentNodeParams {
@@ -1175,4 +1200,270 @@ fn without_a_transform_near_the_stamp_the_tf_timeout_drops_the_cloud_with_a_reas
         .unwrap();
     assert_eq!(s.spin(), 1);
     assert_eq!(s.node.drops().summary(), "no_tf=2");
+}
+
+/// One input of an agent at a 0.1 s tick.
+enum Input {
+    Cloud(PointCloud2),
+    Odom(Box<Odometry>),
+    Tf(TFMessage),
+    /// CDR bytes on the cloud topic that are no PointCloud2.
+    RawCloud(Vec<u8>),
+}
+
+/// The agent of issue 14's grid checks: cav1 moving at 0.8 m/s, odometry and a cloud
+/// every 0.1 s for 8 steps, each tick's inputs through `tamper(stamp, inputs)`.
+/// Returns the features, the drops and the counters.
+fn run_tampered(
+    rt: &Runtime,
+    tamper: &dyn Fn(i64, &mut Vec<Input>),
+) -> (Vec<BevFeature>, String, v2xpnp_nodes::agent::AgentStats) {
+    let a = cav("cav1", 1, 0.0, 0.0, 0.4);
+    let bus = InprocTransport::new();
+    let tf_static_pub = bus
+        .publisher::<TFMessage>("/tf_static", &Qos::transient_local())
+        .unwrap();
+    tf_static_pub
+        .publish(&tf_static(std::slice::from_ref(&a)))
+        .unwrap();
+    let tf = bus
+        .publisher::<TFMessage>("/tf", &Qos::reliable(100))
+        .unwrap();
+    let clouds = bus
+        .publisher::<PointCloud2>("/cav1/lidar/points", &Qos::reliable(5))
+        .unwrap();
+    let raw = bus
+        .publisher_raw(
+            "/cav1/lidar/points",
+            v2xpnp_msgs::TypeInfo::of::<PointCloud2>(),
+            &Qos::reliable(5),
+        )
+        .unwrap();
+    let odom = bus
+        .publisher::<Odometry>("/cav1/localization/odometry", &Qos::reliable(10))
+        .unwrap();
+    let mut features = bus
+        .subscriber::<BevFeature>("/v2x/bev_features", &Qos::reliable(100))
+        .unwrap();
+    let clock = ManualClock::new();
+    let mut node = AgentNode::new(
+        "/cav1/agent_node",
+        agent_params(&a),
+        rt,
+        &bus,
+        Box::new(clock.clone()),
+    )
+    .unwrap();
+    for tick in 0..40 {
+        let stamp = T0 + tick * 100_000_000;
+        clock.set(stamp);
+        let mut inputs = vec![
+            Input::Odom(Box::new(odometry(&a, stamp, tick))),
+            Input::Cloud(cloud("cav1", stamp, tick)),
+        ];
+        tamper(stamp, &mut inputs);
+        for i in inputs {
+            match i {
+                Input::Cloud(c) => clouds.publish(&c).unwrap(),
+                Input::Odom(o) => odom.publish(&o).unwrap(),
+                Input::Tf(t) => tf.publish(&t).unwrap(),
+                Input::RawCloud(b) => raw.publish_raw(&b).unwrap(),
+            }
+            node.spin_once(Duration::ZERO).unwrap();
+        }
+    }
+    (
+        World::all(&mut features),
+        node.drops().summary(),
+        node.stats(),
+    )
+}
+
+/// Issue 14 item 2: one bad input at the step at 1.5 s skips at most that step,
+/// with its reason counted, and every other step comes at the same grid stamp as in
+/// a clean run; steps whose history (3 frames) does not hold the bad one carry the
+/// clean run's feature.
+#[test]
+fn one_bad_input_skips_at_most_its_step_and_the_grid_holds() {
+    let rt = runtime();
+    let (clean, drops, stats) = run_tampered(&rt, &|_, _| {});
+    assert_eq!(drops, "", "the clean run drops nothing");
+    assert_eq!((stats.steps, stats.skipped), (8, 0));
+    let grid: Vec<i64> = (0..8).map(|k| T0 + k * STEP).collect();
+    let stamps =
+        |f: &[BevFeature]| -> Vec<i64> { f.iter().map(|f| f.header.stamp.as_nanos()).collect() };
+    assert_eq!(stamps(&clean), grid);
+
+    const BAD: i64 = T0 + 3 * STEP;
+    const HOUR: i64 = 3_600_000_000_000;
+    let cloud_at = |i: &mut Vec<Input>, f: &dyn Fn(&mut PointCloud2)| {
+        for x in i.iter_mut() {
+            if let Input::Cloud(c) = x {
+                f(c);
+            }
+        }
+    };
+    let odom_at = |i: &mut Vec<Input>, f: &dyn Fn(&mut Odometry)| {
+        for x in i.iter_mut() {
+            if let Input::Odom(o) = x {
+                f(o);
+            }
+        }
+    };
+    let no_z = |c: &mut PointCloud2| c.fields.retain(|f| f.name != "z");
+    let all_nan = |c: &mut PointCloud2| {
+        let step = c.point_step as usize;
+        for p in c.data.chunks_mut(step) {
+            p[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        }
+    };
+    let far_point = |c: &mut PointCloud2| {
+        c.data[0..4].copy_from_slice(&3e38f32.to_le_bytes());
+    };
+    let mount = |x: f64| TFMessage {
+        transforms: vec![transform(
+            "cav1/base_link",
+            "cav1/lidar",
+            BAD,
+            &nalgebra::Isometry3::translation(x, 0.0, 1.9),
+        )],
+    };
+    // (case, tamper at BAD's tick, drops, the step at BAD skipped); a far point
+    // replaces a real one, so the steps with BAD's frame differ (finite).
+    type Case<'a> = (&'a str, Box<dyn Fn(&mut Vec<Input>) + 'a>, &'a str, bool);
+    let changes_the_cloud = "a point 3e38 m away in the step cloud";
+    let cases: Vec<Case<'_>> = vec![
+        (
+            "a step cloud without z",
+            Box::new(|i| cloud_at(i, &no_z)),
+            "malformed_cloud=1",
+            true,
+        ),
+        (
+            "a step cloud of NaNs",
+            Box::new(|i| cloud_at(i, &all_nan)),
+            "no_finite_points=1",
+            true,
+        ),
+        (
+            "no step cloud",
+            Box::new(|i| i.retain(|x| !matches!(x, Input::Cloud(_)))),
+            "no_step_cloud=1",
+            true,
+        ),
+        (
+            "CDR bytes that are no cloud",
+            Box::new(|i| {
+                i.retain(|x| !matches!(x, Input::Cloud(_)));
+                i.push(Input::RawCloud(vec![0, 1, 0, 0, 9]));
+            }),
+            "malformed_cloud=1, no_step_cloud=1",
+            true,
+        ),
+        (
+            "a step cloud in an unknown frame",
+            Box::new(|i| cloud_at(i, &|c| c.header.frame_id = "velodyne".into())),
+            "no_tf_static=1",
+            true,
+        ),
+        (
+            "a step cloud stamped an hour ahead",
+            Box::new(|i| cloud_at(i, &|c| c.header.stamp = Time::from_nanos(BAD + HOUR))),
+            "no_step_cloud=1, time_jump=1",
+            true,
+        ),
+        (
+            "one more cloud stamped an hour ahead",
+            Box::new(|i| i.push(Input::Cloud(cloud("cav1", BAD + HOUR, 0)))),
+            "time_jump=1",
+            false,
+        ),
+        (
+            "one more cloud stamped an hour back",
+            Box::new(|i| i.insert(0, Input::Cloud(cloud("cav1", BAD - HOUR, 0)))),
+            "time_jump=1",
+            false,
+        ),
+        (
+            "a point 3e38 m away in the step cloud",
+            Box::new(|i| cloud_at(i, &far_point)),
+            "",
+            false,
+        ),
+        (
+            "a non-finite odometry at the step",
+            Box::new(|i| odom_at(i, &|o| o.pose.pose.position.x = f64::NAN)),
+            "bad_odometry=1",
+            false,
+        ),
+        (
+            "the step's odometry in another frame",
+            Box::new(|i| odom_at(i, &|o| o.child_frame_id = "cav2/base_link".into())),
+            "wrong_frame=1",
+            false,
+        ),
+        (
+            "the step's odometry in another world frame",
+            Box::new(|i| odom_at(i, &|o| o.header.frame_id = "odom".into())),
+            "wrong_frame=1",
+            false,
+        ),
+        (
+            "one more odometry stamped an hour ahead",
+            Box::new(|i| {
+                let mut o = odometry(&cav("cav1", 1, 0.0, 0.0, 0.4), BAD + HOUR, 0);
+                o.pose.pose.position.x = 1e6;
+                i.insert(0, Input::Odom(Box::new(o)));
+            }),
+            "time_jump=1",
+            false,
+        ),
+        (
+            "one more odometry stamped an hour back",
+            Box::new(|i| {
+                let o = odometry(&cav("cav1", 1, 0.0, 0.0, 0.4), BAD - HOUR, 0);
+                i.insert(1, Input::Odom(Box::new(o)));
+            }),
+            "time_jump=1",
+            false,
+        ),
+        (
+            "/tf onto the lidar frame /tf_static fixes",
+            Box::new(|i| i.insert(0, Input::Tf(mount(3.0)))),
+            "wrong_frame=1",
+            false,
+        ),
+    ];
+    for (case, tamper, want_drops, skipped) in cases {
+        let (got, drops, stats) = run_tampered(&rt, &|stamp, inputs| {
+            if stamp == BAD {
+                tamper(inputs)
+            }
+        });
+        assert_eq!(drops, want_drops, "{case}");
+        assert_eq!(stats.skipped, u64::from(skipped), "{case}");
+        let want: Vec<i64> = grid
+            .iter()
+            .copied()
+            .filter(|&t| !(skipped && t == BAD))
+            .collect();
+        assert_eq!(stamps(&got), want, "{case}: the grid holds");
+        for f in &got {
+            let t = f.header.stamp.as_nanos();
+            let k = ((t - T0) / STEP) as usize;
+            let v = values(f);
+            assert!(v.iter().all(|x| x.is_finite()), "{case}: step {k}");
+            // The steps whose 3 history slots miss the bad one are the clean run's
+            // (the interpolated odometry of a bad one: to rounding).
+            let touched =
+                (skipped || case == changes_the_cloud) && (BAD..BAD + 3 * STEP).contains(&t);
+            if !touched {
+                let d = max_diff(&v, &values(&clean[k]));
+                assert!(
+                    d < 1e-4,
+                    "{case}: step {k} differs from the clean run by {d}"
+                );
+            }
+        }
+    }
 }

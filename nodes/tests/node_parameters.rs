@@ -319,7 +319,9 @@ fn parameters_set_at_run_time_take_effect() {
         fuse(&mut agents, &mut fusion);
         fusion.params().clone()
     });
-    let mut step = 100;
+    // The agents go on from the fusion steps' last (a jump of the cloud stamps would
+    // be held until a second cloud confirms it).
+    let mut step = k;
     every_settable_takes_effect(&agent_live, || {
         rig.step_agents(step, &mut agents);
         step += 1;

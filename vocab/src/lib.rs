@@ -11,6 +11,8 @@
 //!   checked conversions between ROS poses / transforms and nalgebra isometries.
 //! - [`tf`]: the transform tree of `/tf` and `/tf_static` ([`tf::TfBuffer`]), looked
 //!   up at a stamp through the tree with moving edges interpolated by [`pose_at`].
+//! - [`jump`]: one outlier stamp in a time series held out of it, a jump the next
+//!   sample confirms restarting it ([`jump::JumpGate`]).
 //! - [`fnv1a`]: the stable hash behind model ids and object UUIDs.
 //!
 //! Must not depend on: tch, a transport (iceoryx2, ros2-client), the bag or sim
@@ -18,6 +20,7 @@
 
 mod agent;
 pub mod geometry;
+pub mod jump;
 pub mod tf;
 
 pub use agent::{AgentType, CollaborationMode, UnknownMode};

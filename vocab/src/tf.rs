@@ -23,11 +23,44 @@ use std::collections::{BTreeMap, VecDeque};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 use crate::geometry::{pose_at, PoseLookup, POSE_TOLERANCE_NS};
+use crate::jump::{Gate, JumpGate};
 
 /// How much history a moving edge keeps, ns before its newest sample (tf2's default
-/// cache is 10 s). A sample older than that arriving later restarts the edge (a bag
-/// that loops, a restarted publisher).
+/// cache is 10 s). A sample older than that arriving later is a jump (a bag that
+/// loops, a restarted publisher, or one wrong stamp: [`JumpGate`]).
 pub const TF_KEEP_NS: i64 = 10_000_000_000;
+
+/// A moving edge's sample more than this after its newest is a jump ([`JumpGate`]):
+/// held out of the edge until the next sample confirms it, so one sample stamped
+/// far ahead cannot push the edge's good samples out of [`TF_KEEP_NS`].
+pub const TF_JUMP_AHEAD_NS: i64 = 1_000_000_000;
+
+/// What [`TfBuffer::push`] did with a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TfPush {
+    /// Added to its edge; `new_edge` when the edge is new or changed (kind, parent).
+    Added {
+        /// Whether the edge is new or changed.
+        new_edge: bool,
+    },
+    /// Not added: its stamp jumps from the edge's newest (`newest_ns`) by more than
+    /// [`TF_KEEP_NS`] back or [`TF_JUMP_AHEAD_NS`] ahead, and no sample confirms
+    /// the jump yet ([`JumpGate`]).
+    Held {
+        /// The edge's newest sample (ns).
+        newest_ns: i64,
+    },
+    /// The held sample and this one agree on a jump: the edge restarted from this
+    /// sample.
+    Restarted,
+}
+
+impl TfPush {
+    /// Whether the edge is new or changed (a restart included).
+    pub fn is_new(self) -> bool {
+        matches!(self, TfPush::Added { new_edge: true } | TfPush::Restarted)
+    }
+}
 
 /// Longest parent chain walked (tf2 stops at 1000; a loop in the tree ends here).
 const MAX_DEPTH: usize = 64;
@@ -87,7 +120,7 @@ pub struct TfLookup {
 #[derive(Debug, Clone)]
 enum Edge {
     Static(Isometry3<f64>),
-    Moving(VecDeque<(i64, Isometry3<f64>)>),
+    Moving(VecDeque<(i64, Isometry3<f64>)>, JumpGate),
 }
 
 #[derive(Debug, Clone)]
@@ -130,19 +163,20 @@ impl TfBuffer {
 
     /// Adds a sample of the moving transform `parent_from_child` at `stamp_ns`
     /// (`/tf`), in stamp order (a sample at a stamp already held replaces it). A
-    /// static edge or another parent of `child` is replaced; a sample more than
-    /// [`TF_KEEP_NS`] older than the edge's newest restarts the edge. Returns whether
-    /// the edge is new or changed.
+    /// static edge or another parent of `child` is replaced. A sample more than
+    /// [`TF_KEEP_NS`] before or [`TF_JUMP_AHEAD_NS`] after the edge's newest is held
+    /// out ([`TfPush::Held`]) until the next sample confirms the jump, which
+    /// restarts the edge ([`TfPush::Restarted`]).
     pub fn push(
         &mut self,
         parent: &str,
         child: &str,
         stamp_ns: i64,
         parent_from_child: Isometry3<f64>,
-    ) -> bool {
+    ) -> TfPush {
         let fresh = || Link {
             parent: parent.to_owned(),
-            edge: Edge::Moving(VecDeque::new()),
+            edge: Edge::Moving(VecDeque::new(), JumpGate::new(TF_KEEP_NS, TF_JUMP_AHEAD_NS)),
         };
         let link = self.links.entry(child.to_owned()).or_insert_with(fresh);
         let mut new = false;
@@ -150,16 +184,18 @@ impl TfBuffer {
             *link = fresh();
             new = true;
         }
-        let Edge::Moving(samples) = &mut link.edge else {
-            return new;
+        let Edge::Moving(samples, gate) = &mut link.edge else {
+            return TfPush::Added { new_edge: new };
         };
         new |= samples.is_empty();
-        if samples
-            .back()
-            .is_some_and(|&(newest, _)| stamp_ns < newest - TF_KEEP_NS)
-        {
-            samples.clear();
-        }
+        let restarted = match gate.check(samples.back().map(|&(n, _)| n), stamp_ns) {
+            Gate::Take => false,
+            Gate::Held { newest_ns } => return TfPush::Held { newest_ns },
+            Gate::Restart => {
+                samples.clear();
+                true
+            }
+        };
         let at = samples.partition_point(|&(s, _)| s < stamp_ns);
         if samples.get(at).is_some_and(|&(s, _)| s == stamp_ns) {
             samples[at].1 = parent_from_child;
@@ -174,7 +210,11 @@ impl TfBuffer {
                 samples.pop_front();
             }
         }
-        new
+        if restarted {
+            TfPush::Restarted
+        } else {
+            TfPush::Added { new_edge: new }
+        }
     }
 
     /// Forgets every moving sample (time jumped back); fixed edges stay.
@@ -210,7 +250,7 @@ impl TfBuffer {
         };
         match &l.edge {
             Edge::Static(iso) => Ok((*iso, None)),
-            Edge::Moving(s) => {
+            Edge::Moving(s, _) => {
                 let newest = s.back().map(|&(n, _)| n);
                 match pose_at(s.len(), |i| s[i].0, |i| s[i].1, t) {
                     PoseLookup::Found(iso, _) => Ok((iso, newest)),
@@ -322,13 +362,17 @@ mod tests {
     #[test]
     fn moving_edges_interpolate_by_the_pose_policy() {
         let mut tf = TfBuffer::new();
-        assert!(tf.push("map", "base_link", 0, Isometry3::translation(0.0, 0.0, 0.0)));
-        assert!(!tf.push(
-            "map",
-            "base_link",
-            100 * MS,
-            Isometry3::translation(10.0, 0.0, 0.0)
-        ));
+        assert!(tf
+            .push("map", "base_link", 0, Isometry3::translation(0.0, 0.0, 0.0))
+            .is_new());
+        assert!(!tf
+            .push(
+                "map",
+                "base_link",
+                100 * MS,
+                Isometry3::translation(10.0, 0.0, 0.0)
+            )
+            .is_new());
         // Out of order: inserted in place.
         tf.push(
             "map",
@@ -435,22 +479,38 @@ mod tests {
             20_000 * MS,
             Isometry3::translation(1.0, 0.0, 0.0),
         );
-        // A loop of the bag: 20 s back restarts the edge.
-        tf.push("map", "b", 0, Isometry3::translation(2.0, 0.0, 0.0));
+        // A loop of the bag: 20 s back is held, the next sample from there restarts
+        // the edge.
+        assert_eq!(
+            tf.push("map", "b", 0, Isometry3::translation(2.0, 0.0, 0.0)),
+            TfPush::Held {
+                newest_ns: 20_000 * MS
+            }
+        );
+        assert_eq!(x(&tf.lookup("map", "b", 20_000 * MS)), Some(1.0));
+        assert_eq!(
+            tf.push("map", "b", 100 * MS, Isometry3::translation(2.0, 0.0, 0.0)),
+            TfPush::Restarted
+        );
         assert_eq!(x(&tf.lookup("map", "b", 0)), Some(2.0));
         assert!(tf.lookup("map", "b", 20_000 * MS).is_err());
         // Old samples beyond the keep window are pruned.
-        tf.push(
-            "map",
-            "b",
-            11_000 * MS,
-            Isometry3::translation(3.0, 0.0, 0.0),
-        );
+        for s in 1..=11 {
+            tf.push(
+                "map",
+                "b",
+                s * 1_000 * MS,
+                Isometry3::translation(3.0, 0.0, 0.0),
+            );
+        }
         assert!(tf.lookup("map", "b", 0).is_err());
+        assert_eq!(x(&tf.lookup("map", "b", 1_000 * MS)), Some(3.0));
         // Static replaces moving, a new parent replaces the old one.
         tf.set_static("map", "b", Isometry3::translation(4.0, 0.0, 0.0));
         assert_eq!(x(&tf.lookup("map", "b", 123)), Some(4.0));
-        assert!(tf.push("odom", "b", 0, Isometry3::translation(5.0, 0.0, 0.0)));
+        assert!(tf
+            .push("odom", "b", 0, Isometry3::translation(5.0, 0.0, 0.0))
+            .is_new());
         assert_eq!(x(&tf.lookup("odom", "b", 0)), Some(5.0));
         assert!(matches!(
             tf.lookup("map", "b", 0),
@@ -463,6 +523,51 @@ mod tests {
             tf.lookup("x", "b", 0),
             Err(TfError::NotConnected { .. })
         ));
+    }
+
+    #[test]
+    fn one_sample_stamped_far_ahead_evicts_nothing() {
+        let mut tf = TfBuffer::new();
+        for k in 0..10 {
+            tf.push(
+                "map",
+                "base_link",
+                k * 100 * MS,
+                Isometry3::translation(k as f64, 0.0, 0.0),
+            );
+        }
+        // An hour ahead: held, the edge keeps its samples and its newest.
+        let hour = 3_600_000 * MS;
+        assert_eq!(
+            tf.push("map", "base_link", hour, Isometry3::identity()),
+            TfPush::Held {
+                newest_ns: 900 * MS
+            }
+        );
+        let l = tf.lookup("map", "base_link", 450 * MS);
+        assert!(
+            l.is_ok_and(|l| (l.target_from_source.translation.x - 4.5).abs() < 1e-9
+                && l.newest_ns == Some(900 * MS))
+        );
+        // The edge goes on; 1 s ahead is no jump, 1 s and 1 ns is.
+        assert_eq!(
+            tf.push(
+                "map",
+                "base_link",
+                1_000 * MS,
+                Isometry3::translation(10.0, 0.0, 0.0)
+            ),
+            TfPush::Added { new_edge: false }
+        );
+        assert_eq!(
+            tf.push("map", "base_link", 2_000 * MS, Isometry3::identity()),
+            TfPush::Added { new_edge: false }
+        );
+        assert!(matches!(
+            tf.push("map", "base_link", 3_000 * MS + 1, Isometry3::identity()),
+            TfPush::Held { .. }
+        ));
+        assert_eq!(x(&tf.lookup("map", "base_link", 0)), Some(0.0));
     }
 
     #[test]

@@ -59,11 +59,12 @@ fn run() -> Result<(), NodeError> {
     node.run(&stop)?;
     let s = node.stats();
     tracing::info!(
-        "{}: stopped after {} clouds, {} features, {} resets; dropped: {}",
+        "{}: stopped after {} clouds, {} features, {} resets, {} steps skipped; dropped: {}",
         cfg.fqn(),
         s.clouds,
         s.steps,
         s.resets,
+        s.skipped,
         match node.drops().summary() {
             d if d.is_empty() => "nothing".to_string(),
             d => d,
