@@ -1467,3 +1467,51 @@ fn one_bad_input_skips_at_most_its_step_and_the_grid_holds() {
         }
     }
 }
+
+/// Issue 14 item 4: the fusion node watches its ego's own features as an input of
+/// their own, the main one: when they stop while the peers' keep coming, its
+/// `/diagnostics` is an `ERROR` naming them (looked at 6 s ahead of the wall clock,
+/// when every input is silent: what the test checks is the naming and the count,
+/// not how long).
+#[test]
+fn the_fusion_node_names_the_egos_own_features_when_they_stop() {
+    use v2xpnp_msgs::diagnostic_msgs::DiagnosticStatus;
+    let rt = runtime();
+    let agents = vc_agents();
+    let mut w = World::new(
+        &rt,
+        &agents,
+        &agents[0],
+        fusion_params(&agents[0], CollaborationMode::Vc),
+    );
+    for k in 0..2 {
+        w.step(k);
+    }
+    // cav1's agent node stops; the peers go on.
+    w.agents.remove(0);
+    w.inputs.remove(0);
+    for k in 2..4 {
+        w.step(k);
+    }
+    let later =
+        std::time::Instant::now() + v2xpnp_nodes::watch::SILENT_AFTER + Duration::from_secs(1);
+    let s = w.fusion.publish_diagnostics_at(later);
+    let ego = v2xpnp_nodes::fusion::ego_features_input("/v2x/bev_features", "cav1");
+    assert_eq!(ego, "/v2x/bev_features from cav1");
+    let value = |key: &str| {
+        s.values
+            .iter()
+            .find(|kv| kv.key == key)
+            .map(|kv| kv.value.clone())
+            .unwrap_or_else(|| panic!("no {key} in {:?}", s.values))
+    };
+    assert_eq!(value(&format!("received:{ego}")), "2", "the ego's own only");
+    assert_eq!(value("received:/v2x/bev_features"), "10", "2 x 3 + 2 x 2");
+    assert_eq!(s.level, DiagnosticStatus::ERROR);
+    assert!(
+        s.message.contains(&format!("nothing on {ego} for ")),
+        "{}",
+        s.message
+    );
+    assert!(value("inputs_silent").contains(&ego));
+}
