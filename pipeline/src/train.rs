@@ -1005,6 +1005,47 @@ struct FuseData<'a> {
     loss: &'a Loss,
 }
 
+/// Every stage's optimizer: Adam with decoupled weight decay (AdamW, 0.01).
+///
+/// Adam with the decay added to the gradient (what the trainer used through run S8)
+/// moves a weight whose own gradient is far below `wd * w` by `lr` towards zero at
+/// every step; the multi-agent attention's queries, keys and relation matrices, whose
+/// logits get no gradient at cells only one agent covers, went to ~1e-38 that way in
+/// every shipped file, leaving a uniform average over the agents (and at q = k = 0
+/// their gradient is zero, so they never came back). Decoupled, the decay is
+/// `lr * wd * w` per step.
+fn optimizer(vs: &nn::VarStore, lr: f64) -> Result<nn::Optimizer> {
+    Ok(nn::AdamW {
+        wd: 0.01,
+        ..Default::default()
+    }
+    .build(vs, lr)?)
+}
+
+/// Re-initialises the tensors of `vs` that collapsed to zero (every element below
+/// 1e-20 in magnitude) although their initial values in `fresh` (the same network,
+/// freshly built) are not zero; returns their names. The collapse is a saddle the
+/// optimizer cannot leave (see [`optimizer`]), so a run that starts from such
+/// weights starts those tensors again.
+pub fn revive_collapsed(vs: &nn::VarStore, fresh: &nn::VarStore) -> Result<Vec<String>> {
+    let fresh_vars = fresh.variables();
+    let mut revived = Vec::new();
+    let _guard = tch::no_grad_guard();
+    for (name, mut t) in vs.variables() {
+        let Some(init) = fresh_vars.get(&name) else {
+            continue;
+        };
+        let max = |x: &Tensor| -> Result<f64> { Ok(x.f_abs()?.f_max()?.f_double_value(&[])?) };
+        if t.numel() == 0 || max(&t)? >= 1e-20 || max(init)? == 0.0 {
+            continue;
+        }
+        t.f_copy_(&init.f_to_device(t.device())?)?;
+        revived.push(name);
+    }
+    revived.sort();
+    Ok(revived)
+}
+
 /// Saves the training position (and the F-Cooper store's own checkpoint in stage 4).
 fn trainer_checkpoint(
     opts: &TrainOptions,
@@ -1058,7 +1099,7 @@ fn run_fuse_stage(
         opts.peer_dropout,
         stage.multi_step_fraction,
     )?;
-    let mut opt = nn::Adam::default().wd(1e-4).build(vs, opts.fuse_lr)?;
+    let mut opt = optimizer(vs, opts.fuse_lr)?;
     let pb = progress(stage.iters, stage.start, stage.label, opts.quiet);
     for it in stage.start..stage.iters {
         let scene = rx
@@ -1116,6 +1157,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     if let (Some(init), false) = (&opts.init, resumed) {
         let missing = v2xpnp_models::weights::load_matching(&mut vs, init)?;
         tracing::info!("initialised from {}", init.display());
+        let fresh = nn::VarStore::new(device);
+        V2xpnp::new(&fresh, cfg, FusionMode::Attention)?;
+        let revived = revive_collapsed(&vs, &fresh)?;
+        if !revived.is_empty() {
+            tracing::warn!(
+                "{}: {} tensors had collapsed to zero and start again from their initial values: {}",
+                init.display(),
+                revived.len(),
+                revived.join(", ")
+            );
+        }
         if !missing.is_empty() {
             tracing::warn!(
                 "{} lacks {} tensors, which keep their initial values: {}",
@@ -1167,7 +1219,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
                 opts.detect_iters
             );
         }
-        let mut opt = nn::Adam::default().wd(1e-4).build(&vs, opts.detect_lr)?;
+        let mut opt = optimizer(&vs, opts.detect_lr)?;
         let pb = progress(opts.detect_iters, pos.iteration, "detect", opts.quiet);
         for it in pos.iteration..opts.detect_iters {
             let batch = rx.recv().context("the stage-1 loader stopped")??;
@@ -1395,7 +1447,74 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
 
 #[cfg(test)]
 mod tests {
-    use super::pred_ramp;
+    use super::{optimizer, pred_ramp, revive_collapsed};
+    use tch::nn::{self, OptimizerConfig};
+    use tch::{Device, Kind, Tensor};
+    use v2xpnp_models::network::{FusionMode, V2xpnp};
+    use v2xpnp_models::ModelConfig;
+
+    /// 200 steps at lr 0.01 on a loss whose gradient is zero for `w` (1.0 at the
+    /// start); returns `w` after them.
+    fn weight_without_gradient(opt: impl Fn(&nn::VarStore) -> nn::Optimizer) -> f64 {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[1], nn::Init::Const(1.0));
+        let u = vs.root().var("u", &[1], nn::Init::Const(1.0));
+        let mut o = opt(&vs);
+        for _ in 0..200 {
+            let loss = (&u * &u).sum(Kind::Float) + (&w * 0.0).sum(Kind::Float);
+            o.backward_step(&loss);
+        }
+        w.double_value(&[0])
+    }
+
+    #[test]
+    fn the_optimizer_does_not_decay_weights_without_gradient_to_zero() {
+        // Adam with the decay in the gradient (the trainer through run S8): each step
+        // moves w by about lr towards zero.
+        let coupled =
+            weight_without_gradient(|vs| nn::Adam::default().wd(1e-4).build(vs, 0.01).unwrap());
+        assert!(coupled < 0.1, "coupled decay collapses w: {coupled}");
+        // Decoupled: w shrinks by lr * wd per step, 2 % over 200 steps.
+        let ours = weight_without_gradient(|vs| optimizer(vs, 0.01).unwrap());
+        assert!(
+            (ours - (1.0f64 - 0.01 * 0.01).powi(200)).abs() < 1e-5,
+            "{ours}"
+        );
+    }
+
+    #[test]
+    fn collapsed_tensors_start_again_from_a_fresh_network() {
+        let cfg = ModelConfig::lite();
+        let vs = nn::VarStore::new(Device::Cpu);
+        V2xpnp::new(&vs, &cfg, FusionMode::Attention).unwrap();
+        let fresh = nn::VarStore::new(Device::Cpu);
+        V2xpnp::new(&fresh, &cfg, FusionMode::Attention).unwrap();
+        assert!(revive_collapsed(&vs, &fresh).unwrap().is_empty());
+        let vars = vs.variables();
+        let _guard = tch::no_grad_guard();
+        for name in [
+            "ego.fusion.0.agents.q.weight",
+            "ego.fusion.0.agents.relation_att",
+            "ego.fusion.0.agents.q.bias",
+            "ego.decompress.rotation.weight",
+        ] {
+            let mut t = vars[name].shallow_clone();
+            t.copy_(&(Tensor::ones_like(&t) * 1e-38));
+        }
+        let keep = vars["ego.fusion.0.agents.v.weight"].copy();
+        // The decompressor's rotation term starts at zero, so zero is not a collapse.
+        let revived = [
+            "ego.fusion.0.agents.q.bias",
+            "ego.fusion.0.agents.q.weight",
+            "ego.fusion.0.agents.relation_att",
+        ];
+        assert_eq!(revive_collapsed(&vs, &fresh).unwrap(), revived);
+        let fresh_vars = fresh.variables();
+        for name in revived {
+            assert!(vars[name].equal(&fresh_vars[name]), "{name}");
+        }
+        assert!(vars["ego.fusion.0.agents.v.weight"].equal(&keep));
+    }
 
     #[test]
     fn the_prediction_weight_grows_then_holds() {
