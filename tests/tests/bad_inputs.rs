@@ -1,5 +1,5 @@
-//! Issue 14's bad-input suite (item 6, a first subset) and item 2's check through the
-//! real processes: crafted bags played into real `agent_node`s.
+//! Issue 14's bad-input suite (item 6, a first subset: 18 cases) and item 2's check
+//! through the real processes: crafted bags played into real `agent_node`s.
 //!
 //! One launch runs one agent node per case over iceoryx2 (one host, no DDS), each on
 //! its own copy of cav1's clouds, odometry and mount from the sample bag, relabelled
@@ -189,6 +189,76 @@ fn cases() -> Vec<Case> {
             skipped: false,
             changes_the_step: true,
         },
+        Case {
+            name: "a step cloud stamped an hour back",
+            tamper: |bad, s| clouds(s, |c| c.header.stamp = Time::from_nanos(bad - HOUR)),
+            drops: "no_step_cloud=1, time_jump=1",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "one more cloud stamped an hour back",
+            tamper: |bad, s| {
+                let mut c = first_cloud(s);
+                c.header.stamp = Time::from_nanos(bad - HOUR);
+                let t = s[0].0;
+                s.insert(0, (t, Msg::Cloud(c)));
+            },
+            drops: "time_jump=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "one more odometry stamped an hour back",
+            tamper: |bad, s| {
+                let mut o = first_odom(s);
+                o.header.stamp = Time::from_nanos(bad - HOUR);
+                let t = s[0].0;
+                s.insert(0, (t, Msg::Odom(Box::new(o))));
+            },
+            drops: "time_jump=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "the step's odometry in another world frame",
+            tamper: |_, s| odoms(s, |o| o.header.frame_id = "odom".into()),
+            drops: "wrong_frame=1",
+            skipped: false,
+            changes_the_step: true,
+        },
+        Case {
+            name: "the step cloud twice",
+            tamper: |_, s| {
+                let c = first_cloud(s);
+                let t = s[0].0;
+                s.push((t, Msg::Cloud(c)));
+            },
+            drops: "time_backwards=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "a step cloud with its data cut short",
+            tamper: |_, s| clouds(s, |c| c.data.truncate(c.data.len() / 2)),
+            drops: "malformed_cloud=1",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "a step cloud with point_step 0",
+            tamper: |_, s| clouds(s, |c| c.point_step = 0),
+            drops: "malformed_cloud=1",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "a point 3e38 m away in the step cloud",
+            tamper: |_, s| clouds(s, |c| c.data[0..4].copy_from_slice(&3e38f32.to_le_bytes())),
+            drops: "nothing",
+            skipped: false,
+            changes_the_step: true,
+        },
     ]
 }
 
@@ -203,8 +273,29 @@ fn relabel(s: &str, id: &str) -> String {
         .map_or_else(|| s.to_owned(), |rest| format!("{id}/{rest}"))
 }
 
+/// iceoryx2's default of subscribers per service (`/clock`, `/tf_static`) holds a
+/// clean agent, this many cases' agents and the recorder.
+const CASES_PER_LAUNCH: usize = 9;
+
 #[test]
 fn one_bad_input_per_agent_node_skips_at_most_its_step() {
+    let all = cases();
+    let mut failures = Vec::new();
+    for (g, group) in all.chunks(CASES_PER_LAUNCH).enumerate() {
+        failures.extend(run_cases(group, g));
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        all.len(),
+        failures.join("\n\n")
+    );
+}
+
+/// One launch: the clean agent and one agent per case; the cases' failures, each
+/// with the launch's log.
+fn run_cases(cases: &[Case], group: usize) -> Vec<String> {
     bin("agent_node");
     let sample = repo().join("bags/sample_vc.mcap");
     let reader = BagReader::open(&sample).unwrap();
@@ -250,7 +341,6 @@ fn one_bad_input_per_agent_node_skips_at_most_its_step() {
     let bad = t0 + 3 * STEP;
 
     // The crafted bag: cav1 clean, then one agent per case.
-    let cases = cases();
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("bad_inputs.mcap");
     let mut w = BagWriter::create_file(&bag, WriterOptions::default()).unwrap();
@@ -378,7 +468,7 @@ fn one_bad_input_per_agent_node_skips_at_most_its_step() {
         .env("V2XPNP_TORCH_THREADS", "1")
         .env(
             "V2XPNP_ICEORYX2_PREFIX",
-            format!("v2xt_bad_{}_", std::process::id()),
+            format!("v2xt_bad_{}_{group}_", std::process::id()),
         )
         .env("RUST_LOG", "warn,agent_node=info")
         .stdin(Stdio::null())
@@ -442,6 +532,14 @@ fn one_bad_input_per_agent_node_skips_at_most_its_step() {
         for f in &got {
             let t = f.header.stamp.as_nanos();
             let i = ((t - t0) / STEP) as usize;
+            if !feature::decode(f)
+                .unwrap()
+                .values
+                .iter()
+                .all(|v| v.is_finite())
+            {
+                problems.push(format!("step {i}: a non-finite feature"));
+            }
             let touched =
                 (case.skipped || case.changes_the_step) && (bad..bad + 2 * STEP).contains(&t);
             if touched {
@@ -464,11 +562,8 @@ fn one_bad_input_per_agent_node_skips_at_most_its_step() {
             failures.push(format!("{}: {}", case.name, problems.join("; ")));
         }
     }
-    assert!(
-        failures.is_empty(),
-        "{} of {} cases failed:\n{}\n\nlog:\n{log}",
-        failures.len(),
-        cases.len(),
-        failures.join("\n")
-    );
+    if !failures.is_empty() {
+        failures.push(format!("(launch {group}'s log)\n{log}"));
+    }
+    failures
 }
