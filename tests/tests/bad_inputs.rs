@@ -1,4 +1,4 @@
-//! Issue 14's bad-input suite (item 6, a first subset: 18 cases) and item 2's check
+//! Issue 14's bad-input suite (item 6, a first subset: 24 cases) and item 2's check
 //! through the real processes: crafted bags played into real `agent_node`s.
 //!
 //! One launch runs one agent node per case over iceoryx2 (one host, no DDS), each on
@@ -255,6 +255,71 @@ fn cases() -> Vec<Case> {
         Case {
             name: "a point 3e38 m away in the step cloud",
             tamper: |_, s| clouds(s, |c| c.data[0..4].copy_from_slice(&3e38f32.to_le_bytes())),
+            drops: "nothing",
+            skipped: false,
+            changes_the_step: true,
+        },
+        Case {
+            name: "a step cloud stamped before the previous cloud",
+            tamper: |bad, s| {
+                clouds(s, |c| {
+                    c.header.stamp = Time::from_nanos(bad - STEP / 5 - 1_000_000);
+                })
+            },
+            drops: "no_step_cloud=1, time_backwards=1",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "a step cloud stamped 0.3 s late",
+            tamper: |bad, s| clouds(s, |c| c.header.stamp = Time::from_nanos(bad + 300_000_000)),
+            drops: "no_step_cloud=1, time_backwards=3",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "the step's odometry with a zero quaternion",
+            tamper: |_, s| {
+                odoms(s, |o| {
+                    let q = &mut o.pose.pose.orientation;
+                    (q.x, q.y, q.z, q.w) = (0.0, 0.0, 0.0, 0.0);
+                })
+            },
+            drops: "bad_odometry=1",
+            skipped: false,
+            changes_the_step: true,
+        },
+        Case {
+            name: "the step's odometry twice",
+            tamper: |_, s| {
+                let o = first_odom(s);
+                let t = s[0].0;
+                s.insert(0, (t, Msg::Odom(Box::new(o))));
+            },
+            drops: "time_backwards=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "a step cloud without a frame_id (the agent's lidar frame)",
+            tamper: |_, s| clouds(s, |c| c.header.frame_id.clear()),
+            drops: "nothing",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "an intensity of 3e38 in the step cloud",
+            tamper: |_, s| {
+                clouds(s, |c| {
+                    let at = c
+                        .fields
+                        .iter()
+                        .find(|f| f.name == "intensity")
+                        .unwrap()
+                        .offset as usize;
+                    c.data[at..at + 4].copy_from_slice(&3e38f32.to_le_bytes());
+                })
+            },
             drops: "nothing",
             skipped: false,
             changes_the_step: true,
