@@ -1,7 +1,8 @@
-//! Issue 14's bad-input suite (item 6, a first subset: 24 cases) and item 2's check
-//! through the real processes: crafted bags played into real `agent_node`s.
+//! Issue 14's bad-input suite (item 6: 30 cases, the agent node's inputs) and item
+//! 2's check through the real processes: crafted bags played into real `agent_node`s.
 //!
-//! One launch runs one agent node per case over iceoryx2 (one host, no DDS), each on
+//! A launch (one per [`CASES_PER_LAUNCH`] cases: iceoryx2's subscriber limit per
+//! service) runs one agent node per case over iceoryx2 (one host, no DDS), each on
 //! its own copy of cav1's clouds, odometry and mount from the sample bag, relabelled
 //! to the case's agent (`cav1` is the clean run; case `k` is `cav<10 + k>`, frames
 //! `cav<10 + k>/lidar` and `cav<10 + k>/base_link`), with one bad input at the step
@@ -321,6 +322,69 @@ fn cases() -> Vec<Case> {
                 })
             },
             drops: "nothing",
+            skipped: false,
+            changes_the_step: true,
+        },
+        Case {
+            name: "a step cloud declaring twice its width",
+            tamper: |_, s| clouds(s, |c| c.width *= 2),
+            drops: "malformed_cloud=1",
+            skipped: true,
+            changes_the_step: true,
+        },
+        Case {
+            name: "one more odometry of another body frame an hour ahead",
+            tamper: |bad, s| {
+                let mut o = first_odom(s);
+                o.header.stamp = Time::from_nanos(bad + HOUR);
+                o.child_frame_id = "cav2/base_link".into();
+                let t = s[0].0;
+                s.insert(0, (t, Msg::Odom(Box::new(o))));
+            },
+            drops: "wrong_frame=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "one more cloud in an unknown frame between steps",
+            tamper: |bad, s| {
+                let mut c = first_cloud(s);
+                c.header.stamp = Time::from_nanos(bad + 1_000_000);
+                c.header.frame_id = "velodyne".into();
+                let t = s[0].0;
+                s.push((t, Msg::Cloud(c)));
+            },
+            drops: "nothing",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "one more cloud without z between steps",
+            tamper: |bad, s| {
+                let mut c = first_cloud(s);
+                c.header.stamp = Time::from_nanos(bad + 1_000_000);
+                c.fields.retain(|f| f.name != "z");
+                let t = s[0].0;
+                s.push((t, Msg::Cloud(c)));
+            },
+            drops: "nothing",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "CDR bytes that are no cloud after the step cloud",
+            tamper: |_, s| {
+                let t = s[0].0;
+                s.push((t, Msg::RawCloud(vec![0, 1, 0, 0, 9])));
+            },
+            drops: "malformed_cloud=1",
+            skipped: false,
+            changes_the_step: false,
+        },
+        Case {
+            name: "the step's odometry stamped 2 s back",
+            tamper: |bad, s| odoms(s, |o| o.header.stamp = Time::from_nanos(bad - 4 * STEP)),
+            drops: "time_jump=1",
             skipped: false,
             changes_the_step: true,
         },
