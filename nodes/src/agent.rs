@@ -644,34 +644,16 @@ impl<'r> AgentNode<'r> {
             return;
         };
         let newest = self.odom.back().map(|&(n, _, _)| n);
-        match self.odom_gate.check(newest, t) {
-            Gate::Take => {
-                if let Some(newest) = newest.filter(|&n| t <= n) {
-                    self.drops.drop(
-                        "time_backwards",
-                        format!("odometry at {t} ns is not newer than {newest} ns"),
-                    );
-                    return;
-                }
-            }
-            Gate::Held { newest_ns } => {
-                self.drops.drop(
-                    "time_jump",
-                    format!(
-                        "odometry at {t} ns is {:+.3} s from the newest: held until the next \
-                         one confirms the jump",
-                        (t as f64 - newest_ns as f64) * 1e-9
-                    ),
-                );
-                return;
-            }
-            Gate::Restart => {
+        match gate_sample(&mut self.odom_gate, &mut self.drops, "odometry", newest, t) {
+            None => return,
+            Some(Gate::Restart) => {
                 tracing::warn!(
                     "{}: odometry jumped to {t} ns: its samples restart",
                     self.p.agent_id
                 );
                 self.odom.clear();
             }
+            Some(_) => {}
         }
         self.odom.push_back((t, iso, o.twist.twist));
         while self
@@ -717,28 +699,16 @@ impl<'r> AgentNode<'r> {
             self.try_finish_pending(true);
         }
         let stamp = cloud.header.stamp.as_nanos();
-        match self.cloud_gate.check(self.last_cloud_ns, stamp) {
-            Gate::Take => {
-                if let Some(last) = self.last_cloud_ns.filter(|&l| stamp <= l) {
-                    self.drops.drop(
-                        "time_backwards",
-                        format!("cloud at {stamp} ns is not newer than the last ({last} ns)"),
-                    );
-                    return;
-                }
-            }
-            Gate::Held { newest_ns } => {
-                self.drops.drop(
-                    "time_jump",
-                    format!(
-                        "cloud at {stamp} ns is {:+.3} s from the last: held until the next \
-                         cloud confirms the jump",
-                        (stamp as f64 - newest_ns as f64) * 1e-9
-                    ),
-                );
-                return;
-            }
-            Gate::Restart => {
+        match gate_sample(
+            &mut self.cloud_gate,
+            &mut self.drops,
+            "cloud",
+            self.last_cloud_ns,
+            stamp,
+        ) {
+            None => return,
+            Some(Gate::Take | Gate::Held { .. }) => {}
+            Some(Gate::Restart) => {
                 let last = self.last_cloud_ns.unwrap_or(stamp);
                 self.reset(&format!(
                     "cloud stamps jumped by {:+.3} s",
@@ -1396,6 +1366,42 @@ impl AgentNodeParams {
         } else {
             self.base_frame.clone()
         }
+    }
+}
+
+/// A stamp gate's verdict on `what` at `t` after the newest sample `newest`: `None`
+/// when the sample is dropped (not newer than the newest: `time_backwards`; held back
+/// as a possible jump: `time_jump`), else the verdict (`Take` or `Restart`).
+fn gate_sample(
+    gate: &mut JumpGate,
+    drops: &mut Drops,
+    what: &str,
+    newest: Option<i64>,
+    t: i64,
+) -> Option<Gate> {
+    match gate.check(newest, t) {
+        Gate::Take => {
+            if let Some(newest) = newest.filter(|&n| t <= n) {
+                drops.drop(
+                    "time_backwards",
+                    format!("{what} at {t} ns is not newer than the newest ({newest} ns)"),
+                );
+                return None;
+            }
+            Some(Gate::Take)
+        }
+        Gate::Held { newest_ns } => {
+            drops.drop(
+                "time_jump",
+                format!(
+                    "{what} at {t} ns is {:+.3} s from the newest: held until the next one \
+                     confirms the jump",
+                    (t as f64 - newest_ns as f64) * 1e-9
+                ),
+            );
+            None
+        }
+        Gate::Restart => Some(Gate::Restart),
     }
 }
 

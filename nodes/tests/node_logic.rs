@@ -1092,11 +1092,9 @@ fn odom_to_base(stamp: i64) -> TFMessage {
     }
 }
 
-#[test]
-fn an_agent_with_pose_source_tf_interpolates_map_to_base_link() {
-    let rt = runtime();
-    // A timeout no test machine reaches: waiting is decided by the samples only.
-    let mut s = Solo::new(&rt, cav_tf_params(600.0));
+/// The statics of the `tf` pose source tests: the lidar 1.9 m above base_link,
+/// `odom` at (100, 50) in `map`.
+fn publish_tf_statics(s: &mut Solo<'_>) {
     s.tf_static
         .publish(&TFMessage {
             transforms: vec![
@@ -1110,6 +1108,14 @@ fn an_agent_with_pose_source_tf_interpolates_map_to_base_link() {
             ],
         })
         .unwrap();
+}
+
+#[test]
+fn an_agent_with_pose_source_tf_interpolates_map_to_base_link() {
+    let rt = runtime();
+    // A timeout no test machine reaches: waiting is decided by the samples only.
+    let mut s = Solo::new(&rt, cav_tf_params(600.0));
+    publish_tf_statics(&mut s);
     let ms = 1_000_000;
     s.tf.publish(&odom_to_base(T0 - 150 * ms)).unwrap();
     s.tf.publish(&odom_to_base(T0 - 50 * ms)).unwrap();
@@ -1166,19 +1172,7 @@ fn an_agent_with_pose_source_tf_interpolates_map_to_base_link() {
 fn without_a_transform_near_the_stamp_the_tf_timeout_drops_the_cloud_with_a_reason() {
     let rt = runtime();
     let mut s = Solo::new(&rt, cav_tf_params(0.0));
-    s.tf_static
-        .publish(&TFMessage {
-            transforms: vec![
-                transform(
-                    "base_link",
-                    "velodyne_top",
-                    T0,
-                    &tilted(1.0, 0.0, 1.9, 0.0, 0.0, 0.0),
-                ),
-                transform("map", "odom", T0, &tilted(100.0, 50.0, 0.0, 0.0, 0.0, 0.0)),
-            ],
-        })
-        .unwrap();
+    publish_tf_statics(&mut s);
     // No map -> base_link at all.
     s.clouds
         .publish(&cloud_in("velodyne_top", T0, 0, 1.0))
