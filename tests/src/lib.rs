@@ -39,3 +39,29 @@ pub fn bin(name: &str) -> PathBuf {
     );
     path
 }
+
+/// Runs `v2xpnp launch LAUNCH` to its end over iceoryx2 (one torch thread, services
+/// under `iceoryx2_prefix` plus this process's id, `RUST_LOG` as given) and returns its
+/// stdout and stderr; panics with them if the launch fails.
+pub fn run_launch(launch: &Path, iceoryx2_prefix: &str, rust_log: &str) -> String {
+    let out = std::process::Command::new(bin("v2xpnp"))
+        .arg("launch")
+        .arg(launch)
+        .args(["--color", "never"])
+        .env("V2XPNP_TORCH_THREADS", "1")
+        .env(
+            "V2XPNP_ICEORYX2_PREFIX",
+            format!("{iceoryx2_prefix}{}_", std::process::id()),
+        )
+        .env("RUST_LOG", rust_log)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("v2xpnp launch {}: {e}", launch.display()));
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "the launch failed:\n{log}");
+    log
+}

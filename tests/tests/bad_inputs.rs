@@ -16,7 +16,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
-use std::process::{Command, Stdio};
 
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::feature;
@@ -28,7 +27,7 @@ use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 use v2xpnp_ros::Qos;
 use v2xpnp_rosbag::{BagReader, BagWriter, WriterOptions};
-use v2xpnp_tests::{bin, repo};
+use v2xpnp_tests::{bin, repo, run_launch};
 
 const STEP: i64 = 500_000_000;
 const HOUR: i64 = 3_600_000_000_000;
@@ -590,25 +589,11 @@ fn run_cases(cases: &[Case], group: usize) -> Vec<String> {
         bag = bag.display(),
     ));
     std::fs::write(&launch, yaml).unwrap();
-    let out = Command::new(bin("v2xpnp"))
-        .arg("launch")
-        .arg(&launch)
-        .args(["--color", "never"])
-        .env("V2XPNP_TORCH_THREADS", "1")
-        .env(
-            "V2XPNP_ICEORYX2_PREFIX",
-            format!("v2xt_bad_{}_{group}_", std::process::id()),
-        )
-        .env("RUST_LOG", "warn,agent_node=info")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let log = run_launch(
+        &launch,
+        &format!("v2xt_bad_{group}_"),
+        "warn,agent_node=info",
     );
-    assert!(out.status.success(), "the launch failed:\n{log}");
     assert!(
         !log.contains(": respawning in "),
         "a node died and was respawned:\n{log}"

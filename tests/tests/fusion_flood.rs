@@ -21,7 +21,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use tch::Device;
@@ -39,7 +38,7 @@ use v2xpnp_nodes::transport::inproc::InprocTransport;
 use v2xpnp_nodes::transport::TransportExt;
 use v2xpnp_ros::Qos;
 use v2xpnp_rosbag::{BagReader, BagWriter, WriterOptions};
-use v2xpnp_tests::{bin, repo};
+use v2xpnp_tests::{bin, repo, run_launch};
 use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
 
 const T0: i64 = 1_700_000_000_000_000_000;
@@ -223,25 +222,11 @@ fn oversized_payload_flood_through_the_real_fusion_node() {
         ),
     )
     .unwrap();
-    let out = Command::new(bin("v2xpnp"))
-        .arg("launch")
-        .arg(&launch)
-        .args(["--color", "never"])
-        .env("V2XPNP_TORCH_THREADS", "1")
-        .env(
-            "V2XPNP_ICEORYX2_PREFIX",
-            format!("v2xt_flood_{}_", std::process::id()),
-        )
-        .env("RUST_LOG", "warn,fusion_node=info,v2xpnp_timing=debug")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let log = run_launch(
+        &launch,
+        "v2xt_flood_",
+        "warn,fusion_node=info,v2xpnp_timing=debug",
     );
-    assert!(out.status.success(), "the launch failed:\n{log}");
 
     // Every step published (the last one of the bag may be cut by the shutdown).
     let rec = BagReader::open(&record).unwrap();

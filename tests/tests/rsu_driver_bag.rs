@@ -11,8 +11,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Stdio};
-
 use v2xpnp_data::ScenarioBag;
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
@@ -23,7 +21,7 @@ use v2xpnp_msgs::tf2_msgs::TFMessage;
 use v2xpnp_msgs::v2xpnp_msgs::BevFeature;
 use v2xpnp_ros::Qos;
 use v2xpnp_rosbag::{BagReader, BagWriter, WriterOptions};
-use v2xpnp_tests::{bin, repo};
+use v2xpnp_tests::{bin, repo, run_launch};
 
 #[test]
 fn a_driver_bag_with_a_surveyed_pose_gives_features() {
@@ -142,25 +140,7 @@ fn a_driver_bag_with_a_surveyed_pose_gives_features() {
         ),
     )
     .unwrap();
-    let out = Command::new(bin("v2xpnp"))
-        .arg("launch")
-        .arg(&launch)
-        .args(["--color", "never"])
-        .env("V2XPNP_TORCH_THREADS", "1")
-        .env(
-            "V2XPNP_ICEORYX2_PREFIX",
-            format!("v2xt_rsu_{}_", std::process::id()),
-        )
-        .env("RUST_LOG", "warn,agent_node=info")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "the launch failed:\n{log}");
+    let log = run_launch(&launch, "v2xt_rsu_", "warn,agent_node=info");
 
     let rec = BagReader::open(&record).unwrap();
     let features: Vec<BevFeature> = rec
