@@ -76,8 +76,8 @@ post:
   # Platt scaling of the shipped weights' scores, fitted on validation (seeds 100 +
   # 101, 16/32/64/128 beams, V2XPnP's detections; models/RESULTS.md).
   score_calibration:
-    scale: 2.549
-    shift: 0.720
+    scale: 2.520
+    shift: 0.260
 loss:
   reg_weight: 2.0
   cls_weight: 1.0
