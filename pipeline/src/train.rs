@@ -53,6 +53,9 @@ use crate::scene::{
 };
 use crate::stream::{SimStream, StreamConfig, StreamedSweep};
 
+mod dump;
+pub use dump::{detections_from_dump, dump_fuse_batch, DumpOptions, DumpSummary, CLIP_NORM};
+
 /// Everything `v2xpnp train` needs.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
@@ -1016,11 +1019,14 @@ struct FuseData<'a> {
 /// `lr * wd * w` per step.
 fn optimizer(vs: &nn::VarStore, lr: f64) -> Result<nn::Optimizer> {
     Ok(nn::AdamW {
-        wd: 0.01,
+        wd: WEIGHT_DECAY,
         ..Default::default()
     }
     .build(vs, lr)?)
 }
+
+/// The decoupled weight decay of [`optimizer`].
+pub const WEIGHT_DECAY: f64 = 0.01;
 
 /// Re-initialises the tensors of `vs` that collapsed to zero (every element below
 /// 1e-20 in magnitude) although their initial values in `fresh` (the same network,
@@ -1110,7 +1116,7 @@ fn run_fuse_stage(
         let out = fuse_forward(net, &scene, cache, opts.device)?;
         let pred_scale = pred_ramp(opts.fuse_pred_scale, opts.fuse_pred_ramp, it, stage.iters);
         let terms = loss.compute(&out, &scene.targets, pred_scale)?;
-        opt.backward_step_clip_norm(&terms.total, 10.0);
+        opt.backward_step_clip_norm(&terms.total, CLIP_NORM);
         trainer.log(
             stage.label,
             it,
@@ -1248,7 +1254,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
                 net.ego.forward_t(&input, true)?
             };
             let terms = loss.compute(&out, &batch.targets, opts.detect_pred_scale)?;
-            opt.backward_step_clip_norm(&terms.total, 10.0);
+            opt.backward_step_clip_norm(&terms.total, CLIP_NORM);
             trainer.log(
                 "detect",
                 it,

@@ -16,6 +16,7 @@ import torch.nn.functional as Fn
 
 MASKED = -1e30
 BN_EPS = 1e-3
+BN_MOMENTUM = 0.01
 LN_EPS = 1e-5
 
 
@@ -40,10 +41,12 @@ def layer_norm(x, W, p):
     return Fn.layer_norm(x, x.shape[-1:], W[p + ".weight"], W[p + ".bias"], LN_EPS)
 
 
-def batch_norm(x, W, p, mean=None, var=None):
+def batch_norm(x, W, p, mean=None, var=None, train=False):
+    """Eval mode: the running statistics. Training mode (train.py): the batch's, and the
+    running ones move by BN_MOMENTUM in place (tch's BatchNorm, models/src/pillar.rs)."""
     return Fn.batch_norm(x, W[p + ".running_mean"] if mean is None else mean,
                          W[p + ".running_var"] if var is None else var,
-                         W[p + ".weight"], W[p + ".bias"], False, 0.0, BN_EPS)
+                         W[p + ".weight"], W[p + ".bias"], train, BN_MOMENTUM if train else 0.0, BN_EPS)
 
 
 def ffn(x, W, p):
@@ -62,7 +65,7 @@ def sinusoidal(values, dim, min_period, max_period):
     ratio = max_period / min_period
     freqs = np.array([2 * math.pi / (min_period * ratio ** (i / (n - 1) if n > 1 else 0.0))
                       for i in range(n)], dtype=np.float32)
-    angles = values.float().unsqueeze(-1) * torch.from_numpy(freqs)
+    angles = values.float().unsqueeze(-1) * torch.from_numpy(freqs).to(values.device)
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
@@ -128,7 +131,7 @@ def affine_theta(poses, cfg):
 def warp_to_ego(x, poses, cfg):
     """Warps [N, C, H, W] by each pose; returns the maps and the in-grid masks [N, 1, H, W]."""
     n, c, h, w = x.shape
-    grid = Fn.affine_grid(affine_theta(poses, cfg), [n, c, h, w], align_corners=False)
+    grid = Fn.affine_grid(affine_theta(poses, cfg).to(x.device), [n, c, h, w], align_corners=False)
     y = Fn.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     mask = (grid.abs() <= 1).all(-1).unsqueeze(1)
     for i, pose in enumerate(poses):
@@ -201,13 +204,14 @@ def window_branch(xn, W, p, window, heads, dim_head):
     qkv = qkv.view(b, nh, P, nw, P, 3, heads, dim_head).permute(5, 0, 1, 3, 6, 2, 4, 7)
     qkv = qkv.reshape(3, b, nh * nw, heads, P * P, dim_head)
     q, k, v = qkv[0], qkv[1], qkv[2]
-    r = torch.arange(P).repeat_interleave(P)  # cell i = (r, c) = (i // P, i % P)
-    cc = torch.arange(P).repeat(P)
+    r = torch.arange(P, device=xn.device).repeat_interleave(P)  # cell i = (r, c) = (i // P, i % P)
+    cc = torch.arange(P, device=xn.device).repeat(P)
     span = 2 * P - 1
     index = (r.view(-1, 1) - r.view(1, -1) + P - 1) * span + (cc.view(-1, 1) - cc.view(1, -1) + P - 1)
     bias = W[p + ".relative_position_bias"][index].permute(2, 0, 1)  # [m, L, L]
     scores = q @ k.transpose(-2, -1) / math.sqrt(dim_head) + bias
-    real = ((torch.arange(hp) < h).view(hp, 1) & (torch.arange(wp) < w).view(1, wp))
+    real = ((torch.arange(hp, device=xn.device) < h).view(hp, 1)
+            & (torch.arange(wp, device=xn.device) < w).view(1, wp))
     real = real.view(nh, P, nw, P).permute(0, 2, 1, 3).reshape(nh * nw, 1, 1, P * P)
     a = masked_softmax(scores, real.expand_as(scores), -1)
     o = (a @ v).view(b, nh, nw, heads, P, P, dim_head).permute(0, 1, 4, 2, 5, 3, 6)
@@ -264,15 +268,15 @@ def agent_fuse_compress(frames, poses, ages, frame_mask, W, cfg):
 
 # --- the ego step -----------------------------------------------------------------------
 
-def decompress(x, yaws, W):
+def decompress(x, yaws, W, train=False):
     """[M, C/r, H, W] -> [M, C, H, W], conditioned on each map's relative yaw."""
     p = "ego.decompress"
     base = Fn.conv2d(x, W[p + ".conv.weight"])
     h = torch.tensor(np.array([[math.cos(d) - 1, math.sin(d), math.cos(2 * d) - 1, math.sin(2 * d)]
-                               for d in yaws], dtype=np.float32))
+                               for d in yaws], dtype=np.float32)).to(x.device)
     posed = (x.unsqueeze(1) * h.view(-1, 4, 1, 1, 1)).flatten(1, 2)
     y = base + Fn.conv2d(posed, W[p + ".rotation.weight"])
-    return torch.relu(batch_norm(y, W, p + ".bn"))
+    return torch.relu(batch_norm(y, W, p + ".bn", train=train))
 
 
 def multi_agent_attention(x, types, agent_mask, cell_mask, W, p, cfg, nq):
@@ -335,7 +339,7 @@ def map_bev_attention(bev, tokens, centres, nearest, nearest_mask, W, cfg):
     g = cfg.grid
     cells = np.array([[g["x_min_m"] + (col + 0.5) * res, g["y_min_m"] + (row + 0.5) * res]
                       for row in range(h) for col in range(w)], dtype=np.float32)
-    cell_pos = sinusoidal_2d(torch.from_numpy(cells), c, min_period, 100.0 * min_period)
+    cell_pos = sinusoidal_2d(torch.from_numpy(cells).to(bev.device), c, min_period, 100.0 * min_period)
     bl = bev.permute(0, 2, 3, 1).reshape(b, L, c)
     bn = layer_norm(bl, W, p + ".norm_bev")
     mn = layer_norm(tokens, W, p + ".norm_map")
@@ -346,7 +350,7 @@ def map_bev_attention(bev, tokens, centres, nearest, nearest_mask, W, cfg):
     k_in = torch.cat([(bn + cell_pos).unsqueeze(2), gather(mn + pos)], 2)  # [B, L, 1+K, C]
     v_in = torch.cat([bn.unsqueeze(2), gather(mn)], 2)
     q_in = (bn + cell_pos).unsqueeze(2)  # [B, L, 1, C]
-    valid = torch.cat([torch.ones(b, L, 1, dtype=torch.bool), nearest_mask], 2)
+    valid = torch.cat([torch.ones(b, L, 1, dtype=torch.bool, device=bev.device), nearest_mask], 2)
     o = mha(q_in, k_in, v_in, W, p + ".attn", cfg["map"]["bev_heads"], valid).squeeze(2)
     o = o.masked_fill(~nearest_mask.any(-1, keepdim=True), 0.0)
     return (bl + o).view(b, h, w, c).permute(0, 3, 1, 2).contiguous()
@@ -363,10 +367,10 @@ def heads(x, W, cfg):
     return cls, reg, traj
 
 
-def ego_fuse(features, poses, types, agent_mask, mapb, W, cfg):
+def ego_fuse(features, poses, types, agent_mask, mapb, W, cfg, train=False):
     """[1, N, C/r, H, W] received maps -> the ego's fused map [1, C, H, W] (before the heads)."""
     b, n, cr, h, w = features.shape
-    x = decompress(features.reshape(b * n, cr, h, w), [pz[2] for pz in poses], W)
+    x = decompress(features.reshape(b * n, cr, h, w), [pz[2] for pz in poses], W, train)
     x, cell_mask = warp_to_ego(x, poses, cfg)
     x, cell_mask = x.view(b, n, -1, h, w), cell_mask.view(b, n, 1, h, w)
     cell_mask = cell_mask & agent_mask.view(b, n, 1, 1, 1)
