@@ -16,6 +16,10 @@
 //!
 //! Each method's steps also go through the fusion node's tracker: identity switches
 //! per ground-truth track ([`crate::tracking`]).
+//!
+//! [`EvalOptions::perturbation`] puts the peers' messages through a faulty link
+//! (delay, pose noise, loss, compression: [`crate::perturb`]), the same messages
+//! for every method; the ego's own inputs are never touched.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -37,6 +41,7 @@ use v2xpnp_vocab::Pose2;
 
 use v2xpnp_vocab::CollaborationMode;
 
+use crate::perturb::{moved, transmit, Perturbation};
 use crate::scene::{agent_type, map_polylines, participants, ModelSweep};
 use crate::scoring::{score_steps_visible, ScoredStep, Visibility};
 use crate::tracking::{track_steps, TrackScore};
@@ -125,6 +130,9 @@ pub struct EvalOptions {
     pub tracker: v2xpnp_eval::TrackerConfig,
     /// Hide the progress bar.
     pub quiet: bool,
+    /// Communication faults on the peers' messages ([`crate::perturb`]); the default
+    /// is none. Early fusion takes none.
+    pub perturbation: Perturbation,
 }
 
 /// What an agent sent: its type, its model frame and the compressed feature.
@@ -343,42 +351,6 @@ fn agent_frames(c: &mut FrameCache<'_>, agent: usize, t: u64) -> Result<Option<A
     }))
 }
 
-/// Bytes of the one message that carries an agent's present frames.
-fn frames_message_bytes(a: &AgentFrames) -> Result<usize> {
-    let maps: Vec<tch::Tensor> = a
-        .frames
-        .iter()
-        .flatten()
-        .map(|f| f.feature.shallow_clone())
-        .collect();
-    feature_message_bytes(&tch::Tensor::cat(&maps, 0), maps.len() as u32)
-}
-
-/// The link inputs of one step's participants `parts` (the ego first): none when the
-/// ego has none, else the ego's and those of the peers that have one; each peer's
-/// message is counted in `link` (the ego sends nothing).
-fn gather<T>(
-    parts: &[usize],
-    link: &mut LinkBytes,
-    mut get: impl FnMut(usize) -> Result<Option<T>>,
-    bytes: impl Fn(&T) -> Result<usize>,
-) -> Result<Vec<T>> {
-    let mut out = Vec::with_capacity(parts.len());
-    for (i, &a) in parts.iter().enumerate() {
-        match get(a)? {
-            Some(x) => {
-                if i > 0 {
-                    link.add(bytes(&x)?);
-                }
-                out.push(x);
-            }
-            None if i == 0 => return Ok(Vec::new()),
-            None => {}
-        }
-    }
-    Ok(out)
-}
-
 fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection> {
     let boxes: Vec<[f32; 7]> = dets.iter().map(|d| d.box7_in(ego)).collect();
     let scores: Vec<f32> = dets.iter().map(|d| d.score).collect();
@@ -389,7 +361,70 @@ fn late_merge(rt: &Runtime, ego: &Pose2, dets: Vec<Detection>) -> Vec<Detection>
         .collect()
 }
 
-/// One method's steps on one bag and mode.
+/// A peer's message as it reaches the ego at one step: who sent it, its stamp (the
+/// step's, or earlier under a delay) and the pose it was computed at, as sent and as
+/// the ego believes it (pose noise).
+#[derive(Debug, Clone, Copy)]
+struct PeerMessage {
+    agent: usize,
+    stamp: u64,
+    pose: Pose2,
+    believed: Pose2,
+}
+
+/// The messages of the peers `peers` that reach the ego (at `ego_pose`) for its step
+/// `t` under `perturb`: not lost, with a sweep at the message's stamp, and within the
+/// communication range by the pose the ego believes (the fusion node's rule).
+fn peer_messages(
+    c: &mut FrameCache<'_>,
+    peers: &[usize],
+    ego_pose: &Pose2,
+    t: u64,
+    perturb: &Perturbation,
+) -> Result<Vec<PeerMessage>> {
+    let range = c.rt.cfg().fusion.comm_range_m;
+    let mut out = Vec::with_capacity(peers.len());
+    for &agent in peers {
+        let Some(stamp) = perturb.message_stamp(c.bag.cloud_stamps(), t) else {
+            continue;
+        };
+        if perturb.dropped(agent, stamp) {
+            continue;
+        }
+        let Some(pose) = c.pose(agent, stamp)? else {
+            continue;
+        };
+        let believed = perturb.believed_pose(agent, stamp, pose);
+        if believed.distance(ego_pose) <= range {
+            out.push(PeerMessage {
+                agent,
+                stamp,
+                pose,
+                believed,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// What the ego receives of `feature` (and the message's bytes): as computed and
+/// counted as the agent node's `F16` + LZ4 message without `--compression`, else
+/// through [`transmit`].
+fn received(
+    feature: tch::Tensor,
+    frames: u32,
+    perturb: &Perturbation,
+) -> Result<(tch::Tensor, usize)> {
+    match perturb.compression {
+        None => {
+            let bytes = feature_message_bytes(&feature, frames)?;
+            Ok((feature, bytes))
+        }
+        Some(c) => transmit(&feature, c),
+    }
+}
+
+/// One method's steps on one bag and mode, the peers' messages under `perturb`.
 fn run_method(
     method: Method,
     c: &mut FrameCache<'_>,
@@ -397,9 +432,13 @@ fn run_method(
     map: Option<&[MapPolyline]>,
     pb: &ProgressBar,
     link: &mut LinkBytes,
+    perturb: &Perturbation,
 ) -> Result<Vec<ScoredStep>> {
     let bag = c.bag;
     let rt = c.rt;
+    if method == Method::Early && !perturb.is_none() {
+        bail!("early fusion takes no delay, pose noise, message loss or compression");
+    }
     let (ego, all) = participants(mode, bag)
         .with_context(|| format!("{}: no ego for mode {}", bag.path().display(), mode.name()))?;
     let sample_cfg = SampleConfig {
@@ -415,57 +454,84 @@ fn run_method(
         let Some(ego_pose) = c.pose(ego, t)? else {
             continue;
         };
-        let mut parts = vec![ego];
-        for &a in &all[1..] {
-            if let Some(p) = c.pose(a, t)? {
-                if p.distance(&ego_pose) <= rt.cfg().fusion.comm_range_m {
-                    parts.push(a);
-                }
-            }
-        }
+        let peers = peer_messages(c, &all[1..], &ego_pose, t, perturb)?;
         let detections = match method {
             Method::NoFusion => match agent_feature(c, ego, t)? {
                 Some(f) => rt.fuse(&[f], map)?,
                 None => continue,
             },
             Method::V2xpnp | Method::FCooper => {
-                let feats = gather(
-                    &parts,
-                    link,
-                    |a| agent_feature(c, a, t),
-                    |f| feature_message_bytes(&f.feature, 1),
-                )?;
-                if feats.is_empty() {
+                let Some(own) = agent_feature(c, ego, t)? else {
                     continue;
+                };
+                let mut feats = vec![own];
+                for m in &peers {
+                    if let Some(f) = agent_feature(c, m.agent, m.stamp)? {
+                        let (feature, bytes) = received(f.feature, 1, perturb)?;
+                        link.add(bytes);
+                        feats.push(AgentFeature {
+                            pose: m.believed,
+                            feature,
+                            ..f
+                        });
+                    }
                 }
                 rt.fuse(&feats, map)?
             }
             Method::V2xpnpMultiStep => {
-                let agents = gather(
-                    &parts,
-                    link,
-                    |a| agent_frames(c, a, t),
-                    frames_message_bytes,
-                )?;
-                if agents.is_empty() {
+                let Some(own) = agent_frames(c, ego, t)? else {
                     continue;
+                };
+                let mut agents = vec![own];
+                for m in &peers {
+                    if let Some(mut a) = agent_frames(c, m.agent, m.stamp)? {
+                        let present: Vec<usize> = (0..a.frames.len())
+                            .filter(|&k| a.frames[k].is_some())
+                            .collect();
+                        let maps: Vec<tch::Tensor> = a
+                            .frames
+                            .iter()
+                            .flatten()
+                            .map(|f| f.feature.shallow_clone())
+                            .collect();
+                        // One message carries every frame (one scale for them all).
+                        let (sent, bytes) =
+                            received(tch::Tensor::cat(&maps, 0), maps.len() as u32, perturb)?;
+                        link.add(bytes);
+                        for (i, k) in present.into_iter().enumerate() {
+                            if let Some(f) = a.frames[k].as_mut() {
+                                f.pose = perturb.believed_pose(m.agent, f.stamp_ns as u64, f.pose);
+                                if perturb.compression.is_some() {
+                                    f.feature = sent.narrow(0, i as i64, 1);
+                                }
+                            }
+                        }
+                        agents.push(a);
+                    }
                 }
                 rt.fuse_multi_step(&agents, map)?
             }
             Method::Late => {
                 let mut dets = Vec::new();
-                for &a in &parts {
-                    if let Some(f) = agent_feature(c, a, t)? {
+                if let Some(f) = agent_feature(c, ego, t)? {
+                    dets.extend(rt.fuse(&[f], map)?);
+                }
+                for m in &peers {
+                    if let Some(f) = agent_feature(c, m.agent, m.stamp)? {
                         let own = rt.fuse(&[f], map)?;
-                        if a != ego {
-                            link.add(boxes_bytes(own.len(), rt.cfg().head.future_steps));
-                        }
-                        dets.extend(own);
+                        link.add(boxes_bytes(own.len(), rt.cfg().head.future_steps));
+                        dets.extend(
+                            own.into_iter()
+                                .map(|d| moved_detection(d, &m.pose, &m.believed)),
+                        );
                     }
                 }
                 late_merge(rt, &ego_pose, dets)
             }
             Method::Early => {
+                let parts: Vec<usize> = std::iter::once(ego)
+                    .chain(peers.iter().map(|m| m.agent))
+                    .collect();
                 let stamps = slot_stamps(t, rt.cfg());
                 for &s in &stamps {
                     c.early_frame(&parts, s)?;
@@ -503,6 +569,22 @@ fn run_method(
     Ok(out)
 }
 
+/// A peer's detection placed with the pose the ego believes (`to`) instead of the
+/// one the peer computed it at (`from`): box, heading and trajectory moved together.
+fn moved_detection(mut d: Detection, from: &Pose2, to: &Pose2) -> Detection {
+    if from == to {
+        return d;
+    }
+    let [x, y] = moved([d.center_m[0], d.center_m[1]], from, to);
+    d.center_m[0] = x;
+    d.center_m[1] = y;
+    d.yaw_rad = v2xpnp_vocab::wrap_angle(d.yaw_rad + to.yaw - from.yaw);
+    for p in &mut d.trajectory_m {
+        *p = moved(*p, from, to);
+    }
+    d
+}
+
 /// The steps `method` gives on `bag` in `mode` with the runtime `rt`, each with its
 /// detections in `map`: what [`evaluate`] scores (the node tests compare the fusion
 /// node's outputs with them).
@@ -516,6 +598,21 @@ pub fn method_steps(
     mode: CollaborationMode,
     method: Method,
 ) -> Result<Vec<ScoredStep>> {
+    method_steps_perturbed(rt, bag, mode, method, &Perturbation::default())
+}
+
+/// [`method_steps`] with the peers' messages under `perturb` ([`crate::perturb`]).
+///
+/// # Errors
+///
+/// As [`method_steps`]; early fusion with a perturbation.
+pub fn method_steps_perturbed(
+    rt: &Runtime,
+    bag: &ScenarioBag,
+    mode: CollaborationMode,
+    method: Method,
+    perturb: &Perturbation,
+) -> Result<Vec<ScoredStep>> {
     let map = bag.map.as_ref().map(map_polylines);
     let mut cache = FrameCache::new(rt, bag);
     let mut link = LinkBytes::default();
@@ -526,6 +623,7 @@ pub fn method_steps(
         map.as_deref(),
         &ProgressBar::hidden(),
         &mut link,
+        perturb,
     )
 }
 
@@ -533,6 +631,11 @@ pub fn method_steps(
 pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
     if opts.bags.is_empty() {
         bail!("no bags to evaluate");
+    }
+    if !opts.perturbation.is_none() && opts.methods.contains(&Method::Early) {
+        bail!(
+            "early fusion takes no delay, pose noise, message loss or compression (--methods without early)"
+        );
     }
     let main = Runtime::load(
         &opts.model,
@@ -597,7 +700,15 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation> {
                     _ => &mut main_cache,
                 };
                 let link = links.entry((mode, method)).or_default();
-                let steps = run_method(method, cache, mode, map.as_deref(), &pb, link)?;
+                let steps = run_method(
+                    method,
+                    cache,
+                    mode,
+                    map.as_deref(),
+                    &pb,
+                    link,
+                    &opts.perturbation,
+                )?;
                 tracks
                     .entry((mode, method))
                     .or_default()
@@ -745,5 +856,182 @@ impl Evaluation {
             ));
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::perturb::{Compression, PoseNoise};
+
+    const MS: u64 = 1_000_000;
+
+    /// What `v2xpnp simulate --preset vc --seed 2 --duration-secs 3 --beams 16
+    /// --azimuth-resolution-deg 1.0` writes: steps at 2.0 and 2.5 s, 4 agents.
+    fn bag(dir: &Path) -> ScenarioBag {
+        let path = dir.join("vc.mcap");
+        let mut cfg = v2xpnp_sim::ScenarioConfig::preset(v2xpnp_sim::Preset::Vc);
+        cfg.seed = 2;
+        cfg.duration_secs = 3.0;
+        for lidar in [&mut cfg.cav_lidar, &mut cfg.rsu_lidar] {
+            lidar.beams = 16;
+            lidar.azimuth_resolution_deg = 1.0;
+        }
+        let scenario = v2xpnp_sim::Scenario::new(cfg).unwrap();
+        let mut writer =
+            v2xpnp_rosbag::BagWriter::create_file(&path, v2xpnp_rosbag::WriterOptions::default())
+                .unwrap();
+        v2xpnp_data::simbag::write_scenario(&scenario, "vc", &mut writer, &mut |_| {}).unwrap();
+        writer.finish().unwrap();
+        ScenarioBag::open(&path).unwrap()
+    }
+
+    /// The shipped lite model.
+    fn runtime() -> Runtime {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let cfg = ModelConfig::load(&root.join("models/configs/lite.yaml")).unwrap();
+        Runtime::load(
+            &cfg,
+            Some(&root.join("models/weights/lite.safetensors")),
+            Device::Cpu,
+            FusionMode::Attention,
+        )
+        .unwrap()
+    }
+
+    fn steps(rt: &Runtime, bag: &ScenarioBag, method: Method, p: &Perturbation) -> Vec<ScoredStep> {
+        method_steps_perturbed(rt, bag, CollaborationMode::Vc, method, p).unwrap()
+    }
+
+    fn boxes(steps: &[ScoredStep]) -> usize {
+        steps.iter().map(|s| s.detections.len()).sum()
+    }
+
+    #[test]
+    fn zero_perturbation_gives_the_steps_of_no_option() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bag, rt) = (bag(dir.path()), runtime());
+        let zero = Perturbation {
+            delay_ns: 0,
+            send_period_ns: 500 * MS,
+            pose_noise: Some(PoseNoise::default()),
+            loss: 0.0,
+            // f32 through the codec and back: the values as computed.
+            compression: Some(Compression::F32),
+            seed: 11,
+        };
+        for method in [Method::Late, Method::V2xpnp, Method::V2xpnpMultiStep] {
+            let clean = method_steps(&rt, &bag, CollaborationMode::Vc, method).unwrap();
+            assert_eq!(clean.len(), 2, "{method:?}");
+            assert!(boxes(&clean) > 0, "{method:?}");
+            assert_eq!(steps(&rt, &bag, method, &zero), clean, "{method:?}");
+        }
+        // Early fusion takes no perturbation.
+        let err = method_steps_perturbed(
+            &rt,
+            &bag,
+            CollaborationMode::Vc,
+            Method::Early,
+            &Perturbation { loss: 0.5, ..zero },
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("early fusion"), "{err}");
+    }
+
+    #[test]
+    fn all_messages_lost_is_no_fusion_and_noise_is_seeded() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bag, rt) = (bag(dir.path()), runtime());
+        let none = Perturbation::default();
+        let alone = steps(&rt, &bag, Method::NoFusion, &none);
+        let lost = Perturbation { loss: 1.0, ..none };
+        assert_eq!(steps(&rt, &bag, Method::V2xpnp, &lost), alone);
+        assert_eq!(steps(&rt, &bag, Method::Late, &lost), alone);
+        assert_ne!(
+            steps(&rt, &bag, Method::V2xpnp, &none),
+            alone,
+            "peers change it"
+        );
+        // The ego's own inputs are never perturbed.
+        let noisy = |seed| Perturbation {
+            pose_noise: Some(PoseNoise {
+                xy_m: 1.0,
+                yaw_deg: 1.0,
+            }),
+            delay_ns: 300 * MS,
+            compression: Some(Compression::I4),
+            seed,
+            ..none
+        };
+        assert_eq!(steps(&rt, &bag, Method::NoFusion, &noisy(3)), alone);
+        for method in [Method::Late, Method::V2xpnp] {
+            let a = steps(&rt, &bag, method, &noisy(3));
+            assert_eq!(a, steps(&rt, &bag, method, &noisy(3)), "{method:?}: seeded");
+            assert_ne!(
+                a,
+                steps(&rt, &bag, method, &noisy(4)),
+                "{method:?}: another seed"
+            );
+            assert_ne!(a, steps(&rt, &bag, method, &none), "{method:?}: an effect");
+        }
+    }
+
+    #[test]
+    fn delay_fuses_the_peers_earlier_messages() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bag, rt) = (bag(dir.path()), runtime());
+        let map = bag.map.as_ref().map(map_polylines);
+        let map = map.as_deref();
+        let delay = Perturbation {
+            delay_ns: 400 * MS,
+            ..Perturbation::default()
+        };
+        let late = steps(&rt, &bag, Method::Late, &delay);
+        let v2xpnp = steps(&rt, &bag, Method::V2xpnp, &delay);
+        assert_eq!(late.len(), 2);
+        assert_ne!(
+            v2xpnp,
+            steps(&rt, &bag, Method::V2xpnp, &Perturbation::default())
+        );
+        // What the ego gets at t: its own feature at t, each peer's of t - 400 ms (the
+        // sweep 4 periods back) placed with the pose it had then.
+        let (ego, all) = participants(CollaborationMode::Vc, &bag).unwrap();
+        let mut c = FrameCache::new(&rt, &bag);
+        let (mut peers_fused, mut moved) = (0, 0);
+        for (l, v) in late.iter().zip(&v2xpnp) {
+            let t = l.stamp_ns;
+            let s = t - 400 * MS;
+            let own = agent_feature(&mut c, ego, t).unwrap().unwrap();
+            let ego_pose = own.pose;
+            let mut dets = rt
+                .fuse(&[agent_feature(&mut c, ego, t).unwrap().unwrap()], map)
+                .unwrap();
+            let mut feats = vec![own];
+            for &a in &all[1..] {
+                let f = agent_feature(&mut c, a, s).unwrap().unwrap();
+                assert_eq!(Some(f.pose), c.pose(a, s).unwrap());
+                if Some(f.pose) != c.pose(a, t).unwrap() {
+                    moved += 1;
+                }
+                if f.pose.distance(&ego_pose) > rt.cfg().fusion.comm_range_m {
+                    continue;
+                }
+                peers_fused += 1;
+                dets.extend(
+                    rt.fuse(&[agent_feature(&mut c, a, s).unwrap().unwrap()], map)
+                        .unwrap(),
+                );
+                feats.push(f);
+            }
+            assert_eq!(
+                l.detections,
+                late_merge(&rt, &ego_pose, dets),
+                "late at {t}"
+            );
+            assert_eq!(v.detections, rt.fuse(&feats, map).unwrap(), "v2xpnp at {t}");
+        }
+        assert!(peers_fused > 0 && moved > 0, "{peers_fused} {moved}");
     }
 }

@@ -7,6 +7,8 @@
 //! - [`train`]: the staged schedule behind `v2xpnp train`.
 //! - [`evaluate`]: the methods behind `v2xpnp eval`.
 //! - [`protocol`]: the disjoint train / validation / test seeds.
+//! - [`perturb`]: delay, pose noise, message loss and compression of the peers'
+//!   messages (`v2xpnp eval`'s robustness options).
 //! - [`stream`]: training sweeps straight from the simulator (no bags).
 //! - [`tracking`]: identity switches of the fusion node's tracker against ground
 //!   truth.
@@ -15,6 +17,7 @@
 //! Must not depend on: a transport or the nodes (it runs offline).
 
 pub mod evaluate;
+pub mod perturb;
 pub mod protocol;
 pub mod scene;
 pub mod scoring;

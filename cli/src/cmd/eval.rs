@@ -4,6 +4,9 @@
 //! `mode -> method -> {"ap30", "ap50", "ap70", "ade", "fde", "mr", "epa"}`; also
 //! prints each method's identity switches under the fusion node's tracker
 //! (`--track-gate-m`, `--track-max-missed`: [`v2xpnp_pipeline::tracking`]).
+//! `--delay-ms`, `--pose-noise`, `--message-loss` and `--compression` put the peers'
+//! messages through a faulty link ([`v2xpnp_pipeline::perturb`]; the robustness
+//! curves of `scripts/robustness.sh`).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -13,6 +16,7 @@ use clap::Args;
 use v2xpnp_models::device::parse_device;
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::evaluate::{evaluate, EvalOptions, Method};
+use v2xpnp_pipeline::perturb::{Compression, Perturbation, PoseNoise};
 use v2xpnp_pipeline::scoring::Visibility;
 use v2xpnp_vocab::CollaborationMode;
 
@@ -78,6 +82,61 @@ pub struct EvalArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Link delay (ms): each peer's message at the ego's step is the newest one it
+    /// sent at least this long before (its feature or boxes of that sweep, with the
+    /// pose it had then). Peers only; not with `early`.
+    #[arg(long, default_value_t = 0)]
+    pub delay_ms: u64,
+    /// How often peers send under `--delay-ms` (ms, on the ego's sweep stamps): 100
+    /// is every sweep (V2X-ViT's delay test); 500 is the nodes' 2 Hz steps.
+    #[arg(long, default_value_t = 100)]
+    pub send_period_ms: u64,
+    /// `M,DEG`: Gaussian noise, std M metres on x and on y and DEG degrees on yaw, on
+    /// each peer message's pose as the ego believes it (seeded: `--perturbation-seed`).
+    #[arg(long)]
+    pub pose_noise: Option<String>,
+    /// Probability that each peer message is lost (0 to 1, seeded).
+    #[arg(long, default_value_t = 0.0)]
+    pub message_loss: f64,
+    /// Ratio of the feature a peer sends to the raw backbone map in f32: the link's
+    /// channel ratio (`compression.ratio`, 8 in lite) times 32 / payload bits. Lite:
+    /// 8 (F32), 16 (F16, the agent node's), 32 (the codec's I8), 64 and 128 (the I8
+    /// scheme at 4 and 2 bits). Without it the features stay f32 and messages are
+    /// counted as F16. Late fusion sends boxes: no effect on it.
+    #[arg(long)]
+    pub compression: Option<u32>,
+    /// Seed of the pose noise and message loss draws (the same draws for every
+    /// method: keyed by sender and message stamp).
+    #[arg(long, default_value_t = 0)]
+    pub perturbation_seed: u64,
+}
+
+/// The communication faults of `args` for `model`.
+pub fn perturbation(args: &EvalArgs, model: &ModelConfig) -> Result<Perturbation> {
+    if !(0.0..=1.0).contains(&args.message_loss) {
+        bail!(
+            "--message-loss {}: expected a probability from 0 to 1",
+            args.message_loss
+        );
+    }
+    if args.send_period_ms == 0 {
+        bail!("--send-period-ms 0: expected a period of at least 1 ms");
+    }
+    Ok(Perturbation {
+        delay_ns: args.delay_ms * 1_000_000,
+        send_period_ns: args.send_period_ms * 1_000_000,
+        pose_noise: args
+            .pose_noise
+            .as_deref()
+            .map(PoseNoise::parse)
+            .transpose()?,
+        loss: args.message_loss,
+        compression: args
+            .compression
+            .map(|r| Compression::from_ratio(r, model))
+            .transpose()?,
+        seed: args.perturbation_seed,
+    })
 }
 
 /// Runs `v2xpnp eval`.
@@ -87,6 +146,7 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
         .clone()
         .unwrap_or_else(|| share_path("models/configs/lite.yaml"));
     let model = ModelConfig::load(&config)?;
+    let perturbation = perturbation(&args, &model)?;
     let modes = args
         .mode
         .iter()
@@ -147,8 +207,25 @@ pub fn run(args: EvalArgs, out: &mut dyn Write) -> Result<()> {
             c
         },
         quiet: args.quiet,
+        perturbation,
     };
     let evaluation = evaluate(&opts)?;
+    if !perturbation.is_none() {
+        writeln!(
+            out,
+            "Peers' messages: delay {} ms (sent every {} ms), pose noise {}, message loss {}, compression {} (seed {})\n",
+            args.delay_ms,
+            args.send_period_ms,
+            args.pose_noise.as_deref().unwrap_or("none"),
+            args.message_loss,
+            perturbation.compression.map_or("none".to_string(), |c| format!(
+                "{}x ({} bits)",
+                c.ratio(&opts.model),
+                c.bits()
+            )),
+            args.perturbation_seed
+        )?;
+    }
     write!(out, "{}", evaluation.report.to_table())?;
     writeln!(
         out,
