@@ -30,10 +30,15 @@ for v in notemporal nomap v2xvit; do
   if cmp -s $base "$OUT/$v.yaml"; then echo "$OUT/$v.yaml: the edit did not apply" >&2; exit 1; fi
 done
 B="bags/generated/val/vc_100_b32.mcap bags/generated/val/vc_101_b32.mcap"
+# The map-free variants start from the shipped weights without the map branch's tensors
+# (training's --init accepts tensors the file lacks, not tensors the model lacks).
+python3 scripts/merge_weights.py --drop "$OUT/lite_nomap.safetensors" models/weights/lite.safetensors ego.map.
 for v in full notemporal nomap v2xvit; do
+  init=models/weights/lite.safetensors
+  case $v in nomap|v2xvit) init="$OUT/lite_nomap.safetensors" ;; esac
   if [ ! -f "$OUT/$v/lite.safetensors" ]; then
     "$V2XPNP" train --stream-scenes "$SCENES" --config "$OUT/$v.yaml" \
-      --init models/weights/lite.safetensors --seed 18 --detect-iters 0 --fuse-iters "$ITERS" \
+      --init "$init" --seed 18 --detect-iters 0 --fuse-iters "$ITERS" \
       --fuse-lr 3e-4 --peer-dropout 0.1 --multi-step-fraction 0 --recalibrate-bn 100 \
       --fcooper-iters 0 --checkpoint-every 250 --threads "$THREADS" --fuse-pred-scale 0.1 \
       --fuse-pred-ramp 0 --out-dir "$OUT/$v" --resume

@@ -2,12 +2,15 @@
 """Merges two safetensors files of the same network (no dependencies).
 
     scripts/merge_weights.py OUT.safetensors BASE.safetensors FROM.safetensors PREFIX [PREFIX ...]
+    scripts/merge_weights.py --drop OUT.safetensors BASE.safetensors PREFIX [PREFIX ...]
 
 OUT holds every tensor of BASE, except those whose name starts with one of the
 PREFIXes, which come from FROM (names, dtypes and shapes must match). Used to start a
 fusion stage from one run's backbone and another run's fusion side (the run log in
-models/weights/README.md says where). Written here because the format is a JSON header
-and raw bytes, and no package of the test venv reads it.
+models/weights/README.md says where). With `--drop`, OUT is BASE without the tensors
+whose name starts with a PREFIX (a variant of the network without that part, such as
+the map-free ablations of scripts/ablations.sh). Written here because the format is a
+JSON header and raw bytes, and no package of the test venv reads it.
 """
 import json
 import struct
@@ -31,6 +34,17 @@ def read(path):
 def main():
     if len(sys.argv) < 5:
         sys.exit(__doc__)
+    if sys.argv[1] == "--drop":
+        out, base_path, prefixes = sys.argv[2], sys.argv[3], sys.argv[4:]
+        base, meta = read(base_path)
+        dropped = [n for n in base if any(n.startswith(p) for p in prefixes)]
+        if not dropped:
+            sys.exit(f"merge_weights: {base_path} has no tensor starting with {prefixes}")
+        for n in dropped:
+            del base[n]
+        write(out, base, meta)
+        print(f"{out}: {len(base)} tensors of {base_path}, {len(dropped)} dropped")
+        return
     out, base_path, from_path, prefixes = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
     base, meta = read(base_path)
     other, _ = read(from_path)
@@ -44,6 +58,11 @@ def main():
                          f"{base[name][:2]} in {base_path}")
             base[name] = other[name]
             taken += 1
+    write(out, base, meta)
+    print(f"{out}: {taken} tensors from {from_path}, {len(base) - taken} from {base_path}")
+
+
+def write(out, base, meta):
     header, chunks, offset = {}, [], 0
     if meta:
         header["__metadata__"] = meta
@@ -56,7 +75,6 @@ def main():
     h += b" " * (-len(h) % 8)
     with open(out, "wb") as f:
         f.write(struct.pack("<Q", len(h)) + h + b"".join(chunks))
-    print(f"{out}: {taken} tensors from {from_path}, {len(base) - taken} from {base_path}")
 
 
 if __name__ == "__main__":
