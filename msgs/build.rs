@@ -55,6 +55,9 @@ struct MsgDef {
     text: String,
     constants: Vec<Constant>,
     fields: Vec<Field>,
+    /// Index of the first field after a `#@tail` line: fields added later, which
+    /// older recordings lack (`RosMessage::LEGACY_TAIL_WORDS`).
+    tail_start: Option<usize>,
 }
 
 fn prim(name: &str) -> Option<&'static str> {
@@ -122,7 +125,12 @@ fn parse_type(token: &str, pkg: &str) -> FieldType {
 fn parse_msg(pkg: &str, name: &str, text: &str) -> MsgDef {
     let mut constants = Vec::new();
     let mut fields = Vec::new();
+    let mut tail_start = None;
     for raw in text.lines() {
+        if raw.trim_start().starts_with("#@tail") {
+            assert!(tail_start.is_none(), "{pkg}/{name}: two #@tail lines");
+            tail_start = Some(fields.len());
+        }
         let line = raw.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
             continue;
@@ -154,6 +162,7 @@ fn parse_msg(pkg: &str, name: &str, text: &str) -> MsgDef {
         text: text.into(),
         constants,
         fields,
+        tail_start,
     }
 }
 
@@ -386,6 +395,24 @@ fn write_struct(
     }
     out.push_str("            }\n        }\n    }\n\n");
 
+    // The tail older recordings lack: 4-byte words only (u32, i32, sequence
+    // lengths), so a decoder reads a message that ends before it by appending zeros
+    // (`cdr::decode`).
+    let tail_words = def.tail_start.map_or(0, |start| {
+        for f in &def.fields[start..] {
+            let word = matches!(
+                (&f.ty.base, &f.ty.arity),
+                (_, Arity::Seq) | (Base::Prim("u32" | "i32"), Arity::Single)
+            );
+            assert!(
+                word,
+                "{pkg}/{name}: tail field `{}` must be a uint32, int32 or sequence",
+                f.name
+            );
+        }
+        def.fields.len() - start
+    });
+
     let key = (pkg.to_string(), name.clone());
     let definition = full_definition(&key, all);
     let _ = writeln!(out, "    impl crate::RosMessage for {name} {{");
@@ -401,6 +428,12 @@ fn write_struct(
         out,
         "        const DEFINITION: &'static str = {definition:?};"
     );
+    if tail_words > 0 {
+        let _ = writeln!(
+            out,
+            "        const LEGACY_TAIL_WORDS: usize = {tail_words};"
+        );
+    }
     out.push_str("    }\n\n");
 }
 

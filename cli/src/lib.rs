@@ -63,6 +63,10 @@ pub enum Command {
     /// step and 4-agent fusion (fp32 or fp16), or a short training burst's samples per
     /// second; one JSON object.
     Bench(Box<cmd::bench::BenchArgs>),
+    /// A new Ed25519 signing key for one agent (`--agent cav1 --out keys/`): the
+    /// key file for its agent node's `signing_key`, and its entry for the fusion
+    /// nodes' trust store (`--trust-store trust.yaml` appends it).
+    Keygen(cmd::keygen::KeygenArgs),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -80,6 +84,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> anyhow::Result<()> {
         Command::Train(args) => cmd::train::run(*args, out),
         Command::Eval(args) => cmd::eval::run(*args, out),
         Command::Bench(args) => cmd::bench::run(*args, out),
+        Command::Keygen(args) => cmd::keygen::run(args, out),
     }
 }
 

@@ -89,7 +89,51 @@ pub fn encode_into<T: RosMessage>(msg: &T, buf: &mut Vec<u8>) -> Result<(), CdrE
 /// Accepts both byte orders and up to 3 trailing bytes of alignment padding (some
 /// DDS implementations pad to 4); anything else left over is an error, since it means
 /// the buffer holds another type.
+///
+/// A type that gained trailing fields ([`RosMessage::LEGACY_TAIL_WORDS`]: the
+/// signatures of `BevFeature` and `AgentState`) also decodes from a sample written
+/// before them, which ends where they start: those fields read as zero and empty
+/// (an unsigned message). Such a sample is tried as one with the missing words
+/// appended (zeros, after the alignment padding the first missing word needs) once
+/// the plain decoding runs out of bytes; a sample that ends anywhere else still
+/// fails, and so does one cut inside its last field.
 pub fn decode<T: RosMessage>(bytes: &[u8]) -> Result<T, CdrError> {
+    let err = match decode_exact::<T>(bytes, 3) {
+        Err(
+            e @ CdrError::Decode {
+                source: cdr_encoding::Error::Eof,
+                ..
+            },
+        ) if T::LEGACY_TAIL_WORDS > 0 => e,
+        other => return other,
+    };
+    // Only the tail missing: append it, its first word aligned to 4 in the body,
+    // and every appended byte must be used.
+    // The alignment bytes are 0xff: if the old fields took any of them as data
+    // (the sample ended inside its last field, not where the tail starts), they
+    // come back as data when the message is encoded again, not as zero padding.
+    let body_len = bytes.len() - 4;
+    let pad = (4 - body_len % 4) % 4;
+    let full = bytes.len() + pad + 4 * T::LEGACY_TAIL_WORDS;
+    let mut padded = Vec::with_capacity(full);
+    padded.extend_from_slice(bytes);
+    padded.resize(bytes.len() + pad, 0xff);
+    padded.resize(full, 0);
+    let Ok(msg) = decode_exact::<T>(&padded, 0) else {
+        return Err(err);
+    };
+    if pad > 0 {
+        let again = encode(&msg)?;
+        let padding = again.get(bytes.len()..bytes.len() + pad);
+        if padding.is_none_or(|p| p.iter().any(|b| *b != 0)) {
+            return Err(err);
+        }
+    }
+    Ok(msg)
+}
+
+/// Decodes with at most `max_extra` bytes left over.
+fn decode_exact<T: RosMessage>(bytes: &[u8], max_extra: usize) -> Result<T, CdrError> {
     let type_name = T::TYPE_NAME;
     if bytes.len() < 4 {
         return Err(CdrError::TooShort {
@@ -105,7 +149,7 @@ pub fn decode<T: RosMessage>(bytes: &[u8]) -> Result<T, CdrError> {
     };
     let (msg, used) = decoded.map_err(|source| CdrError::Decode { type_name, source })?;
     let extra = body.len().saturating_sub(used);
-    if extra > 3 {
+    if extra > max_extra {
         return Err(CdrError::TrailingBytes { type_name, extra });
     }
     Ok(msg)

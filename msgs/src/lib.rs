@@ -7,7 +7,8 @@
 //! full `ros2msg` definition (the text rosbag2 stores as an MCAP schema).
 //!
 //! This crate is the protocol layer: it depends on neither tch nor any transport.
-//! [`feature`] encodes and decodes the payload of `v2xpnp_msgs/BevFeature`.
+//! [`feature`] encodes and decodes the payload of `v2xpnp_msgs/BevFeature`;
+//! [`auth`] signs and verifies `BevFeature` and `AgentState` (Ed25519).
 //!
 //! ```
 //! use v2xpnp_msgs::{cdr, geometry_msgs::Point, RosMessage};
@@ -26,6 +27,7 @@
 
 #![allow(clippy::derive_partial_eq_without_eq)]
 
+pub mod auth;
 pub mod cdr;
 mod ext;
 pub mod feature;
@@ -52,6 +54,11 @@ pub trait RosMessage:
     /// The `ros2msg` definition: this type's `.msg` text followed by every
     /// dependency's, each after a line of 80 `=` and `MSG: pkg/Type`.
     const DEFINITION: &'static str;
+    /// Trailing 4-byte fields (u32s, sequence lengths) added to the type after
+    /// recordings were made (the fields after a `#@tail` line of its `.msg`): a
+    /// sample that ends before them decodes with them zero or empty
+    /// ([`cdr::decode`]). 0 for every type without such fields.
+    const LEGACY_TAIL_WORDS: usize = 0;
 }
 
 /// Name and definition of a message type, for code that handles types by name.

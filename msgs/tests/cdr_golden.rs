@@ -542,7 +542,11 @@ fn short_buffers_and_trailing_bytes() {
     }
 }
 
-/// Every strict prefix of an encoding is an error (never a panic, never a value).
+/// Every strict prefix of an encoding is an error (never a panic, never a value),
+/// but for a type with a legacy tail (`RosMessage::LEGACY_TAIL_WORDS`: fields added
+/// after recordings were made) the one prefix that ends where the tail starts: that
+/// is a sample of the old layout (with up to 3 bytes of padding after it), and
+/// decodes to the same fields with the tail zero and empty.
 fn strict_prefixes_fail<T: RosMessage>() {
     for seed in [0, 1000] {
         let value: T = sample_seeded(seed);
@@ -553,8 +557,19 @@ fn strict_prefixes_fail<T: RosMessage>() {
             "{} round trip",
             T::TYPE_NAME
         );
+        let mut legacy = Vec::new();
         for len in 0..bytes.len() {
             if let Ok(v) = cdr::decode::<T>(&bytes[..len]) {
+                let again = cdr::encode(&v).unwrap();
+                let body_aligned = 4 + (len - 4).div_ceil(4) * 4;
+                if T::LEGACY_TAIL_WORDS > 0
+                    && again.len() == body_aligned + 4 * T::LEGACY_TAIL_WORDS
+                    && again[..len] == bytes[..len]
+                    && again[body_aligned..].iter().all(|b| *b == 0)
+                {
+                    legacy.push(len);
+                    continue;
+                }
                 panic!(
                     "{}: prefix of {len}/{} bytes decoded to {v:?}",
                     T::TYPE_NAME,
@@ -562,6 +577,19 @@ fn strict_prefixes_fail<T: RosMessage>() {
                 );
             }
         }
+        // The old layout's end, and up to 3 bytes of its alignment padding after
+        // it (DDS pads samples to 4).
+        let ok = match (legacy.first(), legacy.last()) {
+            (None, None) => T::LEGACY_TAIL_WORDS == 0,
+            (Some(a), Some(b)) => {
+                T::LEGACY_TAIL_WORDS > 0
+                    && b - a <= 3
+                    && legacy.len() == b - a + 1
+                    && (a - 4).div_ceil(4) == (b - 4).div_ceil(4)
+            }
+            _ => false,
+        };
+        assert!(ok, "{}: old-layout prefixes at {legacy:?}", T::TYPE_NAME);
     }
 }
 

@@ -3,7 +3,7 @@
 <package format="3">
   <name>v2xpnp_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of v2xpnp-ros: compressed BEV features, agent states, vector maps and ground truth for cooperative perception and prediction.</description>
+  <description>Messages of v2xpnp-ros: compressed BEV features, agent states, vector maps and ground truth for cooperative perception and prediction. BevFeature and AgentState carry an optional Ed25519 signature by their sender (the last field, `signature`: see BevFeature.msg; v2xpnp_msgs::auth in the Rust crate).</description>
   <maintainer email="maintainers@v2xpnp.dev">v2xpnp-ros maintainers</maintainer>
   <license>Apache-2.0</license>
 

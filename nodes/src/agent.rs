@@ -25,7 +25,10 @@
 //!   `history_frames` slots a period apart (tolerance a quarter period), and
 //!   publishes an `AgentState` and then the `BevFeature` (F16, LZ4; pose = the model
 //!   frame; frame `base_frame`; `model_id` from the runtime; `sequence` +1 per
-//!   feature; a non-finite feature is not sent: `non_finite_feature`). What the
+//!   feature; a non-finite feature is not sent: `non_finite_feature`), both
+//!   signed with the agent's key when `signing_key` names a key file (Ed25519,
+//!   `v2xpnp_msgs::auth`; the state carries the feature's `sequence`; a file that
+//!   others can read, or that holds no valid key, stops the node at start). What the
 //!   feature carries is `communication`: `one_step` (the
 //!   default) one map, the slots fused by [`Runtime::agent_feature`];
 //!   `multi_step` one map per present slot, oldest first, each frame's own
@@ -60,6 +63,7 @@
 //!   clouds are the main input), the step's time on `processing_time_topic`.
 
 use std::collections::{BTreeSet, VecDeque};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -67,6 +71,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use v2xpnp_models::runtime::{FrameFeature, History, Runtime};
+use v2xpnp_msgs::auth;
 use v2xpnp_msgs::builtin_interfaces::Time;
 use v2xpnp_msgs::feature::{self, Codec, Communication, Dtype, Shape};
 use v2xpnp_msgs::geometry_msgs::{TransformStamped, Twist};
@@ -161,7 +166,8 @@ pub struct AgentStepTiming {
     pub parse: Duration,
     /// Moving the points, encoding the frame and fusing the history.
     pub inference: Duration,
-    /// Quantizing and compressing the feature.
+    /// Quantizing and compressing the feature (and signing it and the state, with
+    /// `signing_key`).
     pub serialize: Duration,
     /// Publishing the state and the feature.
     pub publish: Duration,
@@ -262,6 +268,8 @@ pub struct AgentNode<'r> {
     next_step_ns: Option<i64>,
     period_ns: i64,
     sequence: u32,
+    /// `signing_key`'s key, when set.
+    key: Option<auth::SecretKey>,
     drops: Drops,
     stats: AgentStats,
     last_timing: Option<AgentStepTiming>,
@@ -277,7 +285,7 @@ impl<'r> AgentNode<'r> {
     ///
     /// # Errors
     ///
-    /// When an endpoint cannot be created.
+    /// When an endpoint cannot be created, or `signing_key` cannot be read.
     pub fn new(
         name: &str,
         p: AgentNodeParams,
@@ -285,6 +293,18 @@ impl<'r> AgentNode<'r> {
         transport: &dyn Transport,
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
+        let key = if p.signing_key.is_empty() {
+            None
+        } else {
+            let key = read_signing_key(Path::new(&p.signing_key))?;
+            tracing::info!(
+                "{name}: signing as {} with the key of {} (public key {})",
+                p.agent_id,
+                p.signing_key,
+                key.public_key()
+            );
+            Some(key)
+        };
         let cloud_qos = p.points_qos.qos();
         let clouds = transport.subscriber::<PointCloud2>(&p.points_topic, &cloud_qos)?;
         let odom_qos = Qos::reliable(50);
@@ -374,6 +394,7 @@ impl<'r> AgentNode<'r> {
             next_step_ns: None,
             period_ns: period_ns.max(1),
             sequence: 0,
+            key,
             drops: Drops::new(name),
             stats: AgentStats::default(),
             last_timing: None,
@@ -989,15 +1010,27 @@ impl<'r> AgentNode<'r> {
             self.skip("feature_encode", format!("step at {stamp} ns: {e}"));
             return;
         }
-        let t2 = Instant::now();
-        let state = AgentState {
+        let mut state = AgentState {
             header: Header::new(Time::from_nanos(stamp), "map"),
             agent_id: self.p.agent_id.clone(),
             agent_index: self.p.agent_index as i32,
             agent_type: self.p.agent_type.code(),
             pose: pose_of_iso(&map_from_lidar),
             twist,
+            sequence: self.sequence,
+            signature: Vec::new(),
         };
+        if let Some(key) = &self.key {
+            let signed = auth::sign(&mut msg, key).and_then(|()| auth::sign(&mut state, key));
+            if let Err(e) = signed {
+                self.skip(
+                    "feature_encode",
+                    format!("step at {stamp} ns: signing: {e}"),
+                );
+                return;
+            }
+        }
+        let t2 = Instant::now();
         if let Err(e) = self.states.publish(&state) {
             self.drops.drop("publish", e);
         }
@@ -1236,6 +1269,9 @@ pub struct AgentNodeParams {
     /// tier4_debug_msgs/Float64Stamped output, each step's time in ms (private to
     /// the node: `/cav1/agent_node/debug/processing_time_ms`).
     pub processing_time_topic: String,
+    /// A key file (`v2xpnp keygen`: the Ed25519 secret key's 64 hex digits, mode
+    /// 0600) to sign every BevFeature and AgentState with; empty: unsigned.
+    pub signing_key: String,
 }
 
 impl Default for AgentNodeParams {
@@ -1265,8 +1301,41 @@ impl Default for AgentNodeParams {
             step_budget_ms: 0.0,
             diagnostics_topic: topics::DIAGNOSTICS.into(),
             processing_time_topic: topics::PROCESSING_TIME.into(),
+            signing_key: String::new(),
         }
     }
+}
+
+/// Reads an agent's signing key file, refusing one that the group or others may
+/// read or write (as ssh does).
+///
+/// # Errors
+///
+/// The file cannot be read, is open to others, or holds no valid key.
+pub fn read_signing_key(path: &Path) -> Result<auth::SecretKey> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        let mode = std::fs::metadata(path)
+            .map_err(|source| auth::AuthError::Read {
+                path: path.display().to_string(),
+                source,
+            })?
+            .permissions()
+            .mode();
+        if mode & 0o077 != 0 {
+            return Err(auth::AuthError::BadKey {
+                what: format!("signing_key {}", path.display()),
+                why: format!(
+                    "mode {:04o}: others may read it (chmod 600 {})",
+                    mode & 0o7777,
+                    path.display()
+                ),
+            }
+            .into());
+        }
+    }
+    Ok(auth::SecretKey::read_file(path)?)
 }
 
 impl NodeParams for AgentNodeParams {

@@ -74,6 +74,32 @@
 //!     that filled up and dropped its oldest samples, or loss on the network) is
 //!     counted as that many drops (`lost`); a sequence that goes back or jumps by
 //!     more than [`MAX_SEQUENCE_GAP`] is taken as a restart.
+//! - **Signed features** (issue 14 item 3, `require_signatures: true`): only the
+//!   agents of the `trust_store` file ([`crate::trust`], the ego among them) are
+//!   heard, and only what they signed (`v2xpnp_msgs::auth`, Ed25519). Every
+//!   `BevFeature` and `AgentState` is checked after the size checks above and
+//!   before it can open a step, take a peer's rate budget or a peer-table slot, or
+//!   be decompressed, cheapest check first; each failure is dropped and counted
+//!   (`/diagnostics` `drops:<reason>`, not an expected drop: a `WARN`):
+//!   - `unknown_agent`: its `agent_id` is not in the trust store (a map lookup);
+//!   - `wrong_role`: its `agent_type` is not the role the store gives the agent;
+//!   - `spoofed_ego`: it claims the ego's id but is unsigned or its signature does
+//!     not verify with the ego's key (another publisher using the ego's id);
+//!   - `bad_signature`: the same for any other listed agent (unsigned, a signature
+//!     of the wrong length, tampered with, or signed by another key);
+//!   - `replay`: it is not newer than the last message accepted from that agent
+//!     (features and states apart): accepted are a later `header.stamp`, or the
+//!     same stamp with a `sequence` 1 to [`MAX_SEQUENCE_GAP`] ahead (both are
+//!     signed). Checked on the numbers before the signature is, so a replayed
+//!     message costs no hashing; a sender that restarts (its sequence back at 0)
+//!     is taken again with its next, later stamp. So the ego's stamp cannot jump
+//!     back: a looping bag needs `/clock` (`use_sim_time`), whose jump back clears
+//!     what was accepted.
+//!
+//!   The signature is verified (one SHA-512 of the message and one Ed25519 check,
+//!   BENCHMARKS.md) only for a listed agent with a signature of the right length
+//!   and fresh numbers. `require_signatures: false` (the default) checks nothing:
+//!   recordings made before signatures (decoded as unsigned) replay as before.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -103,7 +129,9 @@ use crate::parameters::{LiveParams, NodeParams, Settable};
 use crate::transport::{
     Transport, TransportError, TransportExt, TransportKind, TypedPublisher, TypedSubscriber,
 };
+use crate::trust::TrustStore;
 use crate::watch::{InputId, InputWatch};
+use v2xpnp_msgs::auth::{self, AuthError, Signed};
 
 /// Features of different agents this close in time belong to the same step (ns).
 pub const STEP_MATCH_NS: i64 = 100_000_000;
@@ -131,6 +159,81 @@ struct PeerMeta {
     budget: u32,
     /// When it was last heard from (the node's arrival counter).
     heard: u64,
+}
+
+/// The last message accepted from one agent, `(stamp ns, sequence)`: what a newer
+/// one must beat (`require_signatures`).
+type Accepted = BTreeMap<String, (i64, u32)>;
+
+/// Whether a message at `stamp` with `sequence` is newer than the last accepted one,
+/// `last`: a later stamp, or the same stamp and a sequence 1 to
+/// [`MAX_SEQUENCE_GAP`] ahead (wrapping).
+pub fn is_fresh(stamp: i64, sequence: u32, last: Option<(i64, u32)>) -> bool {
+    let Some((last_stamp, last_sequence)) = last else {
+        return true;
+    };
+    let ahead = sequence.wrapping_sub(last_sequence);
+    stamp > last_stamp || (stamp == last_stamp && (1..=MAX_SEQUENCE_GAP).contains(&ahead))
+}
+
+/// The trust store's verdict on one message (`require_signatures`), cheapest check
+/// first: `Err((reason, detail))` to drop it. `agent_type` is the message's.
+/// Records nothing: the caller notes an accepted message in `accepted`.
+pub fn authenticate<T: Signed>(
+    trust: &TrustStore,
+    ego: &str,
+    accepted: &BTreeMap<String, (i64, u32)>,
+    agent_type: u8,
+    msg: &mut T,
+) -> std::result::Result<(), (&'static str, String)> {
+    let id = msg.agent_id().to_owned();
+    let (stamp, sequence) = (msg.stamp_ns(), msg.sequence());
+    let what = format!("{} of {id} at {stamp} ns", short_type(T::TYPE_NAME));
+    let Some(entry) = trust.get(&id) else {
+        return Err((
+            "unknown_agent",
+            format!("{what}: {id:?} is not in the trust store"),
+        ));
+    };
+    if let Some(role) = entry.role {
+        if AgentType::from_code(agent_type) != Some(role) {
+            return Err((
+                "wrong_role",
+                format!("{what}: agent_type {agent_type}, the trust store lists {id} as {role}"),
+            ));
+        }
+    }
+    let forged = |e: AuthError| {
+        if id == ego {
+            (
+                "spoofed_ego",
+                format!("{what}: claims the ego's id, {e} (not from the ego's key)"),
+            )
+        } else {
+            ("bad_signature", format!("{what}: {e}"))
+        }
+    };
+    match msg.signature().len() {
+        0 => return Err(forged(AuthError::Unsigned)),
+        auth::SIGNATURE_LEN => {}
+        len => return Err(forged(AuthError::SignatureLength { len })),
+    }
+    let last = accepted.get(&id).copied();
+    if !is_fresh(stamp, sequence, last) {
+        let (ls, lq) = last.unwrap_or_default();
+        return Err((
+            "replay",
+            format!(
+                "{what}: sequence {sequence} is not newer than the last accepted, {lq} at {ls} ns"
+            ),
+        ));
+    }
+    auth::verify(msg, &entry.public_key).map_err(forged)
+}
+
+/// `BevFeature` of `v2xpnp_msgs/msg/BevFeature`.
+fn short_type(type_name: &str) -> &str {
+    type_name.rsplit('/').next().unwrap_or(type_name)
 }
 
 /// How the fusion node's log and `/diagnostics` name the ego's own features, an
@@ -271,6 +374,11 @@ pub struct FusionNode<'r> {
     tracker: Tracker,
     /// Parameters set at run time, and the generation applied.
     live: Option<(Arc<LiveParams<FusionNodeParams>>, u64)>,
+    /// With `require_signatures`: the agents heard, their keys.
+    trust: Option<TrustStore>,
+    /// The last feature and the last state accepted per agent (signed mode).
+    accepted_features: Accepted,
+    accepted_states: Accepted,
 }
 
 impl<'r> FusionNode<'r> {
@@ -279,7 +387,8 @@ impl<'r> FusionNode<'r> {
     ///
     /// # Errors
     ///
-    /// When an endpoint cannot be created.
+    /// When an endpoint cannot be created, or with `require_signatures` when the
+    /// trust store does not load or does not list the ego.
     pub fn new(
         name: &str,
         p: FusionNodeParams,
@@ -287,6 +396,31 @@ impl<'r> FusionNode<'r> {
         transport: &dyn Transport,
         clock: Box<dyn Clock>,
     ) -> Result<Self> {
+        let trust = if p.require_signatures {
+            let store = TrustStore::load(std::path::Path::new(&p.trust_store))?;
+            check(store.contains(&p.agent_id), name, || {
+                format!(
+                    "`trust_store` {} does not list the ego {} (its own features are \
+                     signed too)",
+                    p.trust_store, p.agent_id
+                )
+            })?;
+            tracing::info!(
+                "{name}: signed features required, {} agents trusted ({}) from {}",
+                store.len(),
+                store.ids().collect::<Vec<_>>().join(","),
+                p.trust_store
+            );
+            Some(store)
+        } else {
+            if !p.trust_store.is_empty() {
+                tracing::warn!(
+                    "{name}: trust_store {} is not checked: require_signatures is false",
+                    p.trust_store
+                );
+            }
+            None
+        };
         let (in_qos, map_qos) = (Qos::reliable(32), Qos::transient_local());
         let mut features = transport.subscriber::<BevFeature>(&p.features_topic, &in_qos)?;
         let (c, h, w) = runtime.link_shape();
@@ -383,6 +517,9 @@ impl<'r> FusionNode<'r> {
             diag,
             tracker,
             live: None,
+            trust,
+            accepted_features: BTreeMap::new(),
+            accepted_states: BTreeMap::new(),
         })
     }
 
@@ -530,6 +667,13 @@ impl<'r> FusionNode<'r> {
             kv("peers_fused", fused.join(",")),
             kv("peers_known", known.len()),
             kv("peers_known_ids", known.join(",")),
+            kv(
+                "signatures",
+                self.trust.as_ref().map_or_else(
+                    || "not checked".to_string(),
+                    |t| format!("required ({} agents trusted)", t.len()),
+                ),
+            ),
         ];
         let inputs = diagnostics::Inputs {
             watch: &self.watch,
@@ -574,6 +718,8 @@ impl<'r> FusionNode<'r> {
         self.peers.clear();
         self.peer_states.clear();
         self.meta.clear();
+        self.accepted_features.clear();
+        self.accepted_states.clear();
         self.pending = None;
         self.last_ego_ns = None;
         self.warm = false;
@@ -596,7 +742,7 @@ impl<'r> FusionNode<'r> {
         let now = Instant::now();
         self.watch.seen(self.watched[1], states.len(), now);
         self.watch.seen(self.watched[2], maps.len(), now);
-        for s in states {
+        for mut s in states {
             let p = &s.pose.position;
             if s.agent_id.is_empty() || ![p.x, p.y, p.z].iter().all(|v| v.is_finite()) {
                 self.drops.drop(
@@ -604,6 +750,21 @@ impl<'r> FusionNode<'r> {
                     format!("AgentState of {:?}: no id or a non-finite pose", s.agent_id),
                 );
                 continue;
+            }
+            if let Some(trust) = &self.trust {
+                let verdict = authenticate(
+                    trust,
+                    &self.p.agent_id,
+                    &self.accepted_states,
+                    s.agent_type,
+                    &mut s,
+                );
+                if let Err((reason, detail)) = verdict {
+                    self.drops.drop(reason, detail);
+                    continue;
+                }
+                self.accepted_states
+                    .insert(s.agent_id.clone(), (s.header.stamp.as_nanos(), s.sequence));
             }
             if !self.peer_states.contains_key(&s.agent_id)
                 && self.peer_states.len() >= self.p.max_peers as usize
@@ -662,7 +823,7 @@ impl<'r> FusionNode<'r> {
         self.map = Some(polylines);
     }
 
-    fn on_feature(&mut self, r: Received) {
+    fn on_feature(&mut self, mut r: Received) {
         self.stats.features += 1;
         let id = r.msg.agent_id.clone();
         let stamp = r.msg.header.stamp.as_nanos();
@@ -671,7 +832,8 @@ impl<'r> FusionNode<'r> {
                 .drop("bad_feature", "a BevFeature without agent_id");
             return;
         }
-        if id == self.p.agent_id {
+        // The ego's own input is alive (in signed mode only once it verified).
+        if id == self.p.agent_id && self.trust.is_none() {
             self.watch.seen(self.watched[3], 1, Instant::now());
         }
         // Bounded decoding: the declared sizes against the link's, on the header,
@@ -684,6 +846,26 @@ impl<'r> FusionNode<'r> {
                 self.drops
                     .drop("decode", format!("{id} at {stamp} ns, on arrival: {e}"));
                 return;
+            }
+        }
+        // Signed mode: only a listed agent's fresh, signed feature goes on (before
+        // it can take a peer slot, a rate budget or open a step).
+        if let Some(trust) = &self.trust {
+            let verdict = authenticate(
+                trust,
+                &self.p.agent_id,
+                &self.accepted_features,
+                r.msg.agent_type,
+                &mut r.msg,
+            );
+            if let Err((reason, detail)) = verdict {
+                self.drops.drop(reason, detail);
+                return;
+            }
+            self.accepted_features
+                .insert(id.clone(), (stamp, r.msg.sequence));
+            if id == self.p.agent_id {
+                self.watch.seen(self.watched[3], 1, Instant::now());
             }
         }
         let is_ego = id == self.p.agent_id;
@@ -1252,6 +1434,14 @@ pub struct FusionNodeParams {
     /// Most features taken from one peer between two of the ego's features; more
     /// are dropped (`rate_limit`). 0: no limit.
     pub peer_features_per_step: u32,
+    /// The trust store file (`crate::trust`: agent id -> Ed25519 public key, role),
+    /// read at start with `require_signatures`; empty: none.
+    pub trust_store: String,
+    /// Fuse only the trust store's agents, and only their signed, fresh features
+    /// and states (`unknown_agent`, `wrong_role`, `bad_signature`, `spoofed_ego`,
+    /// `replay`); false (the default): nothing is checked, for recordings made
+    /// before signatures.
+    pub require_signatures: bool,
 }
 
 impl Default for FusionNodeParams {
@@ -1282,6 +1472,8 @@ impl Default for FusionNodeParams {
             trusted_agents: Vec::new(),
             max_peers: 32,
             peer_features_per_step: 4,
+            trust_store: String::new(),
+            require_signatures: false,
         }
     }
 }
@@ -1376,6 +1568,11 @@ impl FusionNodeParams {
             node,
             || format!("`step_budget_ms` must be > 0, got {}", self.step_budget_ms),
         )?;
+        check(
+            !self.require_signatures || !self.trust_store.is_empty(),
+            node,
+            || "`require_signatures` needs a `trust_store` file".into(),
+        )?;
         check_transport(node, self.transport)
     }
 }
@@ -1439,5 +1636,138 @@ pub fn decode_link(
                 frames,
             }))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+    use v2xpnp_msgs::auth::SecretKey;
+    use v2xpnp_msgs::builtin_interfaces::Time;
+    use v2xpnp_msgs::std_msgs::Header;
+
+    fn key(n: u8) -> SecretKey {
+        SecretKey::from_seed([n; 32])
+    }
+
+    /// cav1 (the ego, any role), cav2 (a CAV), rsu1 (an RSU).
+    fn store() -> TrustStore {
+        let text = format!(
+            "agents:\n{}{}{}",
+            TrustStore::entry_line("cav1", &key(1).public_key(), None),
+            TrustStore::entry_line("cav2", &key(2).public_key(), Some(AgentType::Cav)),
+            TrustStore::entry_line("rsu1", &key(3).public_key(), Some(AgentType::Rsu)),
+        );
+        TrustStore::parse(&text, "trust.yaml").unwrap()
+    }
+
+    fn state(id: &str, ty: AgentType, stamp: i64, sequence: u32, signer: Option<u8>) -> AgentState {
+        let mut s = AgentState {
+            header: Header::new(Time::from_nanos(stamp), "map"),
+            agent_id: id.into(),
+            agent_type: ty.code(),
+            sequence,
+            ..Default::default()
+        };
+        if let Some(n) = signer {
+            auth::sign(&mut s, &key(n)).unwrap();
+        }
+        s
+    }
+
+    fn verdict(accepted: &Accepted, mut s: AgentState) -> std::result::Result<(), &'static str> {
+        let ty = s.agent_type;
+        authenticate(&store(), "cav1", accepted, ty, &mut s).map_err(|(r, _)| r)
+    }
+
+    #[test]
+    fn freshness_is_a_later_stamp_or_the_same_stamp_with_a_later_sequence() {
+        assert!(is_fresh(5, 0, None));
+        assert!(is_fresh(6, 3, Some((5, 3))), "later stamp");
+        assert!(is_fresh(6, 0, Some((5, 900))), "a restarted sender");
+        assert!(is_fresh(5, 4, Some((5, 3))), "same stamp, sequence ahead");
+        assert!(is_fresh(5, 0, Some((5, u32::MAX))), "wrapping");
+        assert!(!is_fresh(5, 3, Some((5, 3))), "the same message again");
+        assert!(!is_fresh(5, 2, Some((5, 3))), "same stamp, sequence back");
+        assert!(!is_fresh(4, 9, Some((5, 3))), "an earlier stamp");
+        assert!(
+            !is_fresh(5, 3 + MAX_SEQUENCE_GAP + 1, Some((5, 3))),
+            "too far ahead"
+        );
+    }
+
+    #[test]
+    fn each_forgery_has_its_reason() {
+        use AgentType::{Cav, Rsu};
+        let mut accepted = Accepted::new();
+        // Listed agents with their own keys: accepted.
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 10, 1, Some(2))),
+            Ok(())
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav1", Cav, 10, 1, Some(1))),
+            Ok(())
+        );
+        // Not listed, whatever it signs with.
+        assert_eq!(
+            verdict(&accepted, state("fake", Cav, 10, 1, Some(9))),
+            Err("unknown_agent")
+        );
+        // rsu1 is listed as an RSU.
+        assert_eq!(
+            verdict(&accepted, state("rsu1", Cav, 10, 1, Some(3))),
+            Err("wrong_role")
+        );
+        // Unsigned, another key, tampered: bad_signature; for the ego's id,
+        // spoofed_ego.
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 10, 1, None)),
+            Err("bad_signature")
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 10, 1, Some(3))),
+            Err("bad_signature")
+        );
+        let mut tampered = state("cav2", Cav, 10, 1, Some(2));
+        tampered.pose.position.x = 1.0;
+        assert_eq!(verdict(&accepted, tampered), Err("bad_signature"));
+        let mut short = state("cav2", Cav, 10, 1, Some(2));
+        short.signature.pop();
+        assert_eq!(verdict(&accepted, short), Err("bad_signature"));
+        assert_eq!(
+            verdict(&accepted, state("cav1", Cav, 10, 1, Some(9))),
+            Err("spoofed_ego")
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav1", Cav, 10, 1, None)),
+            Err("spoofed_ego")
+        );
+        // After (10, 1) was accepted, the same again or an older one is a
+        // replay, checked before the signature (a forged replay costs no hash).
+        accepted.insert("cav2".into(), (10, 1));
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 10, 1, Some(2))),
+            Err("replay")
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 9, 7, Some(2))),
+            Err("replay")
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 10, 0, Some(9))),
+            Err("replay")
+        );
+        assert_eq!(
+            verdict(&accepted, state("cav2", Cav, 11, 2, Some(2))),
+            Ok(())
+        );
+        // The other role matches.
+        assert_eq!(
+            verdict(&accepted, state("rsu1", Rsu, 10, 1, Some(3))),
+            Ok(())
+        );
     }
 }

@@ -19,6 +19,8 @@
 //! - [`parameters`]: a running node's ROS 2 parameters (all listed, a few settable
 //!   at run time), served over DDS by [`param_services`] (`ros2 param` reaches the
 //!   nodes); [`rosout`]: their log lines on `/rosout`.
+//! - [`trust`]: the fusion node's trust store (agent ids and the public keys their
+//!   signed features and states must verify with, `v2xpnp_msgs::auth`).
 //! - [`map`]: the logic of `map_node`, which serves the vector map from a file (a
 //!   Lanelet2 `.osm` map or a map bag) transient-local.
 //!
@@ -42,4 +44,5 @@ pub mod param_services;
 pub mod parameters;
 pub mod rosout;
 pub mod transport;
+pub mod trust;
 pub mod watch;

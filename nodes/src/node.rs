@@ -36,6 +36,12 @@ pub enum NodeError {
     /// Signal handlers.
     #[error("cannot install the SIGINT/SIGTERM handlers: {0}")]
     Signals(std::io::Error),
+    /// The trust store (`trust_store`).
+    #[error(transparent)]
+    Trust(#[from] crate::trust::TrustError),
+    /// A signing key (`signing_key`).
+    #[error(transparent)]
+    Key(#[from] v2xpnp_msgs::auth::AuthError),
 }
 
 /// The `tracing` target of the nodes' per-step timing lines (debug level):

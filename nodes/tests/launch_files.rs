@@ -140,6 +140,7 @@ fn check_agent(
         weights: shipped_weights(),
         transport,
         device: "cpu".into(),
+        signing_key: String::new(),
     };
     assert_eq!(params.node, want);
     assert_eq!(
@@ -202,6 +203,8 @@ fn check_fusion(
         trusted_agents: Vec::new(),
         max_peers: 32,
         peer_features_per_step: 4,
+        trust_store: String::new(),
+        require_signatures: false,
     };
     assert_eq!(params.node, want);
     assert_eq!(

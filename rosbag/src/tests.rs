@@ -113,6 +113,7 @@ fn bev(t: u64, i: usize) -> BevFeature {
         codec: BevFeature::CODEC_NONE,
         raw_size: 256,
         payload: (0..256).map(|b| b as u8).collect(),
+        signature: Vec::new(),
     }
 }
 

@@ -142,7 +142,8 @@ def main() -> None:
                                agent_type=AgentState.AGENT_RSU,
                                pose=Pose(position=Point(x=1.0, y=float(i), z=3.0), orientation=quat(0.0, 1.0)),
                                twist=Twist(linear=Vector3(x=0.0, y=0.0, z=0.0),
-                                           angular=Vector3(x=0.0, y=0.0, z=0.125)))
+                                           angular=Vector3(x=0.0, y=0.0, z=0.125)),
+                               sequence=i, signature=np.zeros(0, dtype=np.uint8))
             write("/v2x/agent_states", t + 3, state)
 
     json.dump({"path": str(out_dir), "topics": written}, sys.stdout)

@@ -296,6 +296,10 @@ class AgentState(IdlStruct, typename=dds("v2xpnp_msgs", "AgentState")):
     agent_type: uint8
     pose: Pose
     twist: Twist
+    # Added with signed states (issue 14 item 3): the step counter and the
+    # Ed25519 signature (empty: unsigned).
+    sequence: uint32
+    signature: sequence[uint8]
 
 
 # --- diagnostic_msgs, tier4_debug_msgs (Autoware) ----------------------------------

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod convert;
 pub mod demo;
 pub mod eval;
+pub mod keygen;
 pub mod launch;
 pub mod map;
 pub mod play;

@@ -14,3 +14,11 @@ uint8 agent_type
 geometry_msgs/Pose pose
 # Velocity in the agent's own frame.
 geometry_msgs/Twist twist
+
+#@tail Fields below came with signed states (issue 14 item 3): a message recorded
+# before them ends above and decodes with them zero and empty (unsigned).
+# The agent's step counter, the sequence of the BevFeature sent with this state.
+uint32 sequence
+# Ed25519 signature (64 bytes) by agent_id's key over this message with signature
+# empty (v2xpnp_msgs::auth); empty: unsigned.
+uint8[] signature

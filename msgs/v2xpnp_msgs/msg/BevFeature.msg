@@ -71,3 +71,10 @@ uint32 raw_size
 # Row-major [frames, channels, height, width], little-endian; frame i is the map of
 # frame_stamps[i].
 uint8[] payload
+
+#@tail Fields below came with signed features (issue 14 item 3): a message recorded
+# before them ends above and decodes with them empty (unsigned).
+# Ed25519 signature (64 bytes) by agent_id's key over this message with signature
+# empty (v2xpnp_msgs::auth); empty: unsigned. A receiver with a trust store fuses
+# only signed, fresh messages of the agents it lists.
+uint8[] signature
