@@ -403,7 +403,8 @@ mod tests {
         let public = key.public_key();
         let mut signed = feature();
         sign(&mut signed, &key).unwrap();
-        let tamper: [(&str, &dyn Fn(&mut BevFeature)); 6] = [
+        type Tamper<'a> = (&'a str, &'a dyn Fn(&mut BevFeature));
+        let tamper: [Tamper; 6] = [
             ("payload byte", &|m| m.payload[10] ^= 1),
             ("sequence", &|m| m.sequence += 1),
             ("stamp", &|m| m.header.stamp.nanosec += 1),
