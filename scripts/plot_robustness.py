@@ -101,7 +101,7 @@ def xlabel(axis, x):
 def svg(axis, title, rows):
     W, H, PAD, GAP = 330, 240, 46, 20
     width = len(METRICS) * (W + GAP) + GAP
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{H + 60}" '
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{H + 80}" '
              f'font-family="sans-serif" font-size="11">',
              f'<rect width="100%" height="100%" fill="white"/>',
              f'<text x="{width / 2}" y="16" text-anchor="middle" font-size="13">{title}</text>']
@@ -113,10 +113,7 @@ def svg(axis, title, rows):
         hi = lo + 1
     for i, (key, label) in enumerate(METRICS):
         ox, oy = GAP + i * (W + GAP), 30
-        vals = [metric(p, m, key) for _, p in rows for m, _, _ in METHODS]
-        vals = [v for v in vals if v is not None]
-        vmax = max(vals + [1.0])
-        top = min(100.0, 10 * int(vmax / 10 + 1))
+        top = 100.0
         px = lambda x: ox + PAD + (pos(x) - lo) / (hi - lo) * (W - PAD - 10)
         py = lambda v: oy + H - PAD - v / top * (H - PAD - 10)
         parts.append(f'<text x="{ox + W / 2}" y="{oy + 4}" text-anchor="middle">{label} (%)</text>')
@@ -139,10 +136,10 @@ def svg(axis, title, rows):
                 dash = ' stroke-dasharray="5,3"' if m == "late" and axis == "compression" else ""
                 parts.append(f'<polyline points="{d}" fill="none" stroke="{color}" stroke-width="2"{dash}/>')
                 parts += [f'<circle cx="{a:.1f}" cy="{b:.1f}" r="3" fill="{color}"/>' for a, b in pts]
-            ly = oy + 14 + 14 * j
-            note = " (boxes: not compressed)" if m == "late" and axis == "compression" else ""
-            parts.append(f'<line x1="{ox + W - 150}" y1="{ly}" x2="{ox + W - 135}" y2="{ly}" '
-                         f'stroke="{color}" stroke-width="2"/><text x="{ox + W - 131}" y="{ly + 4}">'
+            ly = py(0) + 46 + 14 * j
+            note = " (sends boxes: not compressed)" if m == "late" and axis == "compression" else ""
+            parts.append(f'<line x1="{ox + PAD}" y1="{ly:.1f}" x2="{ox + PAD + 15}" y2="{ly:.1f}" '
+                         f'stroke="{color}" stroke-width="2"/><text x="{ox + PAD + 19}" y="{ly + 4:.1f}">'
                          f'{name}{note}</text>')
     parts.append("</svg>")
     return "\n".join(parts) + "\n"

@@ -8,8 +8,9 @@
 #   bash scripts/robustness.sh [BAG] [POINTS_DIR] [IMAGES_DIR]
 #
 # V2XPNP_BIN, V2XPNP_WEIGHTS and V2XPNP_CONFIG override the executable, weights and
-# config (their sha256 go into every point). Defaults: bags/generated/val/vc_100_b32.mcap (`bash scripts/make_eval_bags.sh val
-# 32`), models/results/robustness/, docs/images/. Writes one JSON per point
+# config (their sha256 go into every point). Defaults:
+# bags/generated/val/vc_100_b32.mcap (`bash scripts/make_eval_bags.sh val 32`),
+# models/results/robustness/, docs/images/. Writes one JSON per point
 # (POINTS_DIR/<axis>_<value>.json: options, eval report, bytes per peer message,
 # seconds), then IMAGES_DIR/robustness_<axis>.svg and POINTS_DIR/table.md. Points
 # already written are kept (the sweep resumes); the first few points are each
