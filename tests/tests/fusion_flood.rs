@@ -23,13 +23,10 @@
 
 use std::time::Duration;
 
-use tch::Device;
-use v2xpnp_models::config::ModelConfig;
-use v2xpnp_models::network::FusionMode;
 use v2xpnp_models::runtime::Runtime;
 use v2xpnp_msgs::autoware_perception_msgs::PredictedObjects;
 use v2xpnp_msgs::builtin_interfaces::Time;
-use v2xpnp_msgs::feature::{self, Codec, Dtype, Shape};
+use v2xpnp_msgs::feature;
 use v2xpnp_msgs::std_msgs::Header;
 use v2xpnp_msgs::v2xpnp_msgs::{AgentState, BevFeature};
 use v2xpnp_nodes::clock::ManualClock;
@@ -38,72 +35,19 @@ use v2xpnp_nodes::transport::inproc::InprocTransport;
 use v2xpnp_nodes::transport::TransportExt;
 use v2xpnp_ros::Qos;
 use v2xpnp_rosbag::{BagReader, BagWriter, WriterOptions};
+use v2xpnp_tests::crafted::{self, cav1_params, runtime, AGENTS, STEP, T0};
 use v2xpnp_tests::{bin, repo, run_launch};
-use v2xpnp_vocab::{AgentType, CollaborationMode, Pose2};
+use v2xpnp_vocab::AgentType;
 
-const T0: i64 = 1_700_000_000_000_000_000;
-const STEP: i64 = 500_000_000;
-
-/// (id, type, index, x, y) of the real agents; cav1 is the ego.
-const AGENTS: [(&str, AgentType, i32, f64, f64); 4] = [
-    ("cav1", AgentType::Cav, 1, 0.0, 0.0),
-    ("cav2", AgentType::Cav, 2, 30.0, 4.0),
-    ("rsu1", AgentType::Rsu, -1, 20.0, -20.0),
-    ("rsu2", AgentType::Rsu, -2, -15.0, 10.0),
-];
-
-fn runtime(weights: Option<&std::path::Path>) -> Runtime {
-    let cfg = ModelConfig::load(&repo().join("models/configs/lite.yaml")).unwrap();
-    Runtime::load(&cfg, weights, Device::Cpu, FusionMode::Attention).unwrap()
-}
-
-/// A well-formed one-step feature of the link's shape at `(x, y)`.
+/// [`crafted::feature`] with values that depend on the step only.
 fn feature(
     rt: &Runtime,
-    (id, ty, index): (&str, AgentType, i32),
-    (x, y): (f64, f64),
+    agent: (&str, AgentType, i32),
+    at: (f64, f64),
     stamp: i64,
     sequence: u32,
 ) -> BevFeature {
-    let cfg = rt.cfg();
-    let (c, h, w) = rt.link_shape();
-    let pose = Pose2 {
-        x,
-        y,
-        z: 1.9,
-        yaw: 0.0,
-    }
-    .to_pose();
-    let mut msg = BevFeature {
-        header: Header::new(Time::from_nanos(stamp), format!("{id}/base_link")),
-        agent_id: id.into(),
-        agent_index: index,
-        agent_type: ty.code(),
-        sequence,
-        model_id: rt.model_id.clone(),
-        pose: pose.clone(),
-        x_min_m: cfg.grid.x_min_m as f32,
-        x_max_m: cfg.grid.x_max_m as f32,
-        y_min_m: cfg.grid.y_min_m as f32,
-        y_max_m: cfg.grid.y_max_m as f32,
-        resolution_m: cfg.grid.feature_res_m() as f32,
-        channels_full: cfg.backbone.out_channels as u32,
-        history_frames: 1,
-        frame_stamps: vec![Time::from_nanos(stamp)],
-        frame_poses: vec![pose],
-        ..Default::default()
-    };
-    let shape = Shape {
-        frames: 1,
-        channels: c as u32,
-        height: h as u32,
-        width: w as u32,
-    };
-    let values: Vec<f32> = (0..shape.len())
-        .map(|i| ((i * 7 + sequence as usize) % 13) as f32 * 0.05)
-        .collect();
-    feature::encode(&mut msg, shape, &values, Dtype::F16, Codec::Lz4).unwrap();
-    msg
+    crafted::feature(rt, agent, at, stamp, sequence, 0)
 }
 
 /// A feature of `id` at `stamp` whose header claims 8 x 4096 x 4096 f16 maps
@@ -264,15 +208,9 @@ fn oversized_payload_flood_through_the_real_fusion_node() {
 
 fn fusion_params(trusted: &[&str]) -> FusionNodeParams {
     FusionNodeParams {
-        agent_id: "cav1".into(),
-        agent_type: AgentType::Cav,
-        agent_index: 1,
-        collaboration_mode: CollaborationMode::Vc,
-        objects_topic: "/cav1/perception/objects".into(),
-        markers_topic: "/cav1/perception/markers".into(),
         trusted_agents: trusted.iter().map(|s| s.to_string()).collect(),
         max_peers: 12,
-        ..FusionNodeParams::default()
+        ..cav1_params()
     }
 }
 
