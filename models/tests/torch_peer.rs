@@ -24,6 +24,9 @@ mod parity_dump;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "support/peer.rs"]
+mod peer;
+
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -56,19 +59,9 @@ fn check(python: &Path, dump: &Path, weights: &Path, extra: &[&str]) {
 #[test]
 fn the_pytorch_peer_computes_the_same_network() {
     let root = repo();
-    let python = root.join(".deps/peer-venv/bin/python");
-    if !python.exists() {
-        let msg = format!(
-            "{} is missing: run scripts/setup.sh --peer (the PyTorch peer's venv)",
-            python.display()
-        );
-        assert!(
-            std::env::var("V2XPNP_REQUIRE_PEER").as_deref() != Ok("1"),
-            "{msg}"
-        );
-        println!("SKIPPED: {msg}");
+    let Some(python) = peer::python(&root) else {
         return;
-    }
+    };
     let dir = tempfile::tempdir().unwrap();
     let shipped = root.join("models/weights/lite.safetensors");
     let base = parity_dump::Args {

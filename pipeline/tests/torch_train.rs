@@ -32,6 +32,9 @@ use v2xpnp_models::runtime::Runtime;
 use v2xpnp_models::ModelConfig;
 use v2xpnp_pipeline::train::{detections_from_dump, dump_fuse_batch, DumpOptions};
 
+#[path = "../../models/tests/support/peer.rs"]
+mod peer;
+
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -68,19 +71,9 @@ fn differences(ours: &[DetectedObject], peer: &HashMap<String, Tensor>) -> Optio
 #[test]
 fn the_pytorch_peer_trains_the_fusion_stage_with_ddp() {
     let root = repo();
-    let python = root.join(".deps/peer-venv/bin/python");
-    if !python.exists() {
-        let msg = format!(
-            "{} is missing: run scripts/setup.sh --peer (the PyTorch peer's venv)",
-            python.display()
-        );
-        assert!(
-            std::env::var("V2XPNP_REQUIRE_PEER").as_deref() != Ok("1"),
-            "{msg}"
-        );
-        println!("SKIPPED: {msg}");
+    let Some(python) = peer::python(&root) else {
         return;
-    }
+    };
     tch::set_num_threads(2);
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name);
