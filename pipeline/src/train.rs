@@ -761,6 +761,27 @@ fn spawn_fuse_loader(
 /// A planar pose in another frame: `(dx, dy, dyaw)`.
 type Planar = (f64, f64, f64);
 
+/// A participant's history layout over its cached sweeps and its current (newest)
+/// cached frame, as one-step communication warps them.
+fn participant_history<'c>(
+    slots: &[Option<SweepKey>],
+    cache: &'c FeatureCache,
+) -> Result<(HistoryLayout, &'c (Pose2, Tensor))> {
+    let layout = HistoryLayout::new(
+        &slots
+            .iter()
+            .map(|k| k.and_then(|k| cache.get(&k).map(|(p, _)| (k.2 as i64, *p))))
+            .collect::<Vec<_>>(),
+    )?;
+    let current = slots
+        .last()
+        .copied()
+        .flatten()
+        .and_then(|k| cache.get(&k))
+        .context("a participant without its current frame")?;
+    Ok((layout, current))
+}
+
 /// What one-step communication sends in a scene: every participant's temporally
 /// fused, compressed map `[N, C/r, H, W]` and its pose in the ego's frame.
 fn one_step_link(
@@ -774,18 +795,7 @@ fn one_step_link(
     let mut ages = Vec::new();
     let mut masks = Vec::new();
     for (_, slots) in &scene.agents {
-        let layout = HistoryLayout::new(
-            &slots
-                .iter()
-                .map(|k| k.and_then(|k| cache.get(&k).map(|(p, _)| (k.2 as i64, *p))))
-                .collect::<Vec<_>>(),
-        )?;
-        let current = slots
-            .last()
-            .copied()
-            .flatten()
-            .and_then(|k| cache.get(&k))
-            .context("a participant without its current frame")?;
+        let (layout, current) = participant_history(slots, cache)?;
         let frames: Vec<Tensor> = slots
             .iter()
             .map(|k| match k.and_then(|k| cache.get(&k)) {

@@ -37,7 +37,6 @@ use v2xpnp_models::anchors::Anchors;
 use v2xpnp_models::loss::Loss;
 use v2xpnp_models::map::MapBatch;
 use v2xpnp_models::network::{FusionMode, V2xpnp};
-use v2xpnp_models::runtime::HistoryLayout;
 use v2xpnp_models::ModelConfig;
 
 use super::{
@@ -202,18 +201,7 @@ fn scene_tensors(
     let mut frames = Vec::new();
     let (mut poses, mut ages, mut masks) = (Vec::new(), Vec::new(), Vec::new());
     for (_, slots) in &scene.agents {
-        let layout = HistoryLayout::new(
-            &slots
-                .iter()
-                .map(|k| k.and_then(|k| cache.get(&k).map(|(p, _)| (k.2 as i64, *p))))
-                .collect::<Vec<_>>(),
-        )?;
-        let current = slots
-            .last()
-            .copied()
-            .flatten()
-            .and_then(|k| cache.get(&k))
-            .context("a participant without its current frame")?;
+        let (layout, current) = super::participant_history(slots, cache)?;
         for k in slots {
             frames.push(match k.and_then(|k| cache.get(&k)) {
                 Some((_, f)) => f.to_kind(Kind::Float),
